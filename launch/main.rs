@@ -1,0 +1,2 @@
+//! The `gprl` binary: command line, launcher and supervisor of the services.
+fn main() {}

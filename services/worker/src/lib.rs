@@ -1,0 +1,1 @@
+//! The rollout worker service: acts with the latest policy snapshot and publishes complete episodes.

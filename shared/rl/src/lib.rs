@@ -1,0 +1,1 @@
+//! Environments, policies, returns and the learning algorithms of gprl, all in one process.

@@ -1,0 +1,1 @@
+//! iceoryx2 message types, service names and the checkpoint codec shared by every gprl process.
