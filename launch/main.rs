@@ -1,2 +1,31 @@
-//! The `gprl` binary: command line, launcher and supervisor of the services.
-fn main() {}
+//! The `gprl` binary: the command line, the launcher and supervisor of the services,
+//! and the small tools around them (`gp`, `replay`, `evaluate-pd`).
+//!
+//! Every subcommand lives in its own file under `commands/`; this file only parses the
+//! command line and maps errors to exit codes (0 success, 2 bad input, 1 other failure).
+
+mod commands;
+mod exit;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "gprl", version, about = "Reinforcement learning with Gaussian-process value functions")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Fit the online GP to a CSV file and print `mean,var` for every test row.
+    Gp(commands::gp::GpArgs),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Gp(args) => commands::gp::run(args),
+    };
+    exit::exit_with(result)
+}

@@ -1,0 +1,33 @@
+//! Exit codes: 0 on success, 2 on bad input (one line on stderr), 1 on any other failure.
+
+use std::fmt;
+
+/// An error caused by the user's input (arguments, files, configuration): exit status 2.
+#[derive(Debug)]
+pub struct BadInput(pub String);
+
+impl fmt::Display for BadInput {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for BadInput {}
+
+/// Shorthand for returning a [`BadInput`] error from a command.
+pub fn bad_input(reason: impl Into<String>) -> anyhow::Error {
+    anyhow::Error::new(BadInput(reason.into()))
+}
+
+/// Print the error and exit with the status its kind calls for.
+pub fn exit_with(result: anyhow::Result<()>) -> ! {
+    match result {
+        Ok(()) => std::process::exit(0),
+        Err(err) => {
+            let status = if err.chain().any(|cause| cause.is::<BadInput>()) { 2 } else { 1 };
+            // One line: the whole cause chain joined, as `anyhow`'s alternate form prints it.
+            eprintln!("error: {err:#}");
+            std::process::exit(status)
+        }
+    }
+}
