@@ -1,1 +1,27 @@
 //! Environments, policies, returns and the learning algorithms of gprl, all in one process.
+//!
+//! The crate is organised around two traits:
+//! - [`Environment`](env::Environment): a simulator that can be reset and stepped; the
+//!   simulator service hosts a batch of them, single-process loops step one.
+//! - [`Learner`](algorithm::Learner) and its [`Actor`](algorithm::Actor): every learning
+//!   algorithm is split into the part that learns from complete episodes (the learner
+//!   process runs it) and the part that picks actions from a policy snapshot (the rollout
+//!   workers run it). [`inprocess`] wires the two halves together by function calls, and the
+//!   services wire them over shared memory; both follow the same [`schedule`].
+//!
+//! This crate knows nothing of processes or IPC.
+
+pub mod algorithm;
+pub mod algorithms;
+pub mod env;
+pub mod envs;
+pub mod episode;
+pub mod evaluation;
+pub mod inprocess;
+pub mod rollout;
+pub mod schedule;
+pub mod seeding;
+
+pub use algorithm::{ActMode, Actor, LearnError, Learner};
+pub use env::{ActionSpace, EnvError, Environment, StepOutcome};
+pub use episode::Episode;

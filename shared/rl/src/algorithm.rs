@@ -1,0 +1,79 @@
+//! The split of every learning algorithm into a [`Learner`] (learns from complete
+//! episodes, owns the model) and an [`Actor`] (acts from a policy snapshot).
+//!
+//! The learner publishes snapshots; actors are built from them, anywhere: in the same
+//! process (see [`crate::inprocess`]) or in a rollout worker that received the snapshot over
+//! shared memory. Both paths run exactly the same code.
+
+use rand::RngCore;
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+
+use crate::env::StepOutcome;
+use crate::episode::Episode;
+
+/// How an actor picks its actions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ActMode {
+    /// Training: explore as the algorithm prescribes (ε-greedy, Gaussian noise, …) and
+    /// apply the algorithm's online updates to the actor's local model copy.
+    Explore,
+    /// Evaluation: the greedy / mean action, no exploration, no local updates.
+    Greedy,
+}
+
+/// The acting half of an algorithm.
+pub trait Actor {
+    /// Choose the action for `state`.
+    fn act(&mut self, state: &[f64], rng: &mut dyn RngCore) -> f64;
+
+    /// See the transition that followed the last action. Online algorithms (Q-learning)
+    /// update their local copy of the model here, so that the rest of the episode acts on
+    /// what was just learned; the learner repeats the same updates when the whole episode
+    /// arrives, so its model stays the authority.
+    fn observe(&mut self, _state: &[f64], _action: f64, _outcome: &StepOutcome, _next: &[f64]) {}
+}
+
+/// How a learner wants its episodes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Batching {
+    /// Episodes consumed by one update (one gradient step, or 1 for Q-learning).
+    pub episodes_per_update: usize,
+    /// On-policy learners use only episodes collected with the current snapshot version;
+    /// the others count as stale.
+    pub on_policy: bool,
+}
+
+/// Why an update was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnError {
+    #[error("episode {index} of worker {worker} is malformed or has a non-finite number")]
+    MalformedEpisode { worker: u32, index: u64 },
+    #[error("the model refused an update: {0}")]
+    Model(#[source] Box<dyn std::error::Error + Send + Sync>),
+}
+
+/// The learning half of an algorithm: owns the model, consumes complete episodes.
+pub trait Learner {
+    /// What an actor needs to act: plain data that can cross a process boundary.
+    type Snapshot: Clone + Serialize + DeserializeOwned + Send + 'static;
+    type Actor: Actor;
+
+    /// The current policy snapshot.
+    fn snapshot(&self) -> Self::Snapshot;
+
+    /// An actor for one episode, built from a snapshot.
+    fn actor(snapshot: &Self::Snapshot, mode: ActMode) -> Self::Actor;
+
+    fn batching(&self) -> Batching;
+
+    /// One update from `batching().episodes_per_update` complete episodes, in the order
+    /// given. `rng` is the learner's stream for this update.
+    fn learn(&mut self, episodes: &[Episode], rng: &mut dyn RngCore) -> Result<(), LearnError>;
+
+    /// Size of the GP's basis set (0 for learners without a GP).
+    fn basis_size(&self) -> usize;
+
+    /// Every learned number, flattened: compared between runs that must learn the same.
+    fn parameters(&self) -> Vec<f64>;
+}

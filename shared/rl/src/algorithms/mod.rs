@@ -1,0 +1,1 @@
+//! The learning algorithms, one file each, readable top to bottom.

@@ -1,0 +1,101 @@
+//! The whole learning loop in one process: actors and learner wired by function calls,
+//! following the same [`Schedule`] as a deterministic multi-process run.
+
+use rand::RngCore;
+
+use crate::algorithm::{ActMode, LearnError, Learner};
+use crate::env::Environment;
+use crate::episode::Episode;
+use crate::rollout::{run_episode, Provenance};
+use crate::schedule::Schedule;
+use crate::seeding::{self, Stream};
+
+/// When a run stops.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Target {
+    /// After this many updates (gradient steps; episodes for Q-learning).
+    Updates(u64),
+    /// After the update that brings the episode count to at least this many.
+    Episodes(u64),
+}
+
+/// What the loop reports after every update.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UpdateStats {
+    /// Updates done so far (1 after the first).
+    pub updates: u64,
+    /// Episodes consumed so far.
+    pub episodes: u64,
+    /// Environment steps in those episodes.
+    pub env_steps: u64,
+    /// Mean undiscounted return of this update's episodes.
+    pub mean_return: f64,
+    /// Mean length of this update's episodes.
+    pub mean_steps: f64,
+    pub basis_size: usize,
+}
+
+impl UpdateStats {
+    /// Fold one update's episodes into the running totals.
+    pub fn after(previous: Option<&UpdateStats>, batch: &[Episode], basis_size: usize) -> Self {
+        let n = batch.len().max(1) as f64;
+        let steps: usize = batch.iter().map(Episode::len).sum();
+        Self {
+            updates: previous.map_or(0, |p| p.updates) + 1,
+            episodes: previous.map_or(0, |p| p.episodes) + batch.len() as u64,
+            env_steps: previous.map_or(0, |p| p.env_steps) + steps as u64,
+            mean_return: batch.iter().map(Episode::total_return).sum::<f64>() / n,
+            mean_steps: steps as f64 / n,
+            basis_size,
+        }
+    }
+
+    pub fn reached(&self, target: Target) -> bool {
+        match target {
+            Target::Updates(n) => self.updates >= n,
+            Target::Episodes(n) => self.episodes >= n,
+        }
+    }
+}
+
+/// Train `learner` in this process. `envs` holds one environment per worker of the layout
+/// (`envs.len()` is the worker count); `on_update` sees the learner after every update.
+pub fn train<L: Learner>(
+    learner: &mut L,
+    envs: &mut [Box<dyn Environment>],
+    seed: u64,
+    target: Target,
+    mut on_update: impl FnMut(&L, &UpdateStats),
+) -> Result<UpdateStats, LearnError> {
+    let workers = u32::try_from(envs.len()).expect("worker count fits u32");
+    let schedule = Schedule::new(workers, learner.batching().episodes_per_update);
+    let mut stats: Option<UpdateStats> = None;
+    for update in 0.. {
+        let snapshot = learner.snapshot();
+        let batch: Vec<Episode> = schedule
+            .update(update)
+            .map(|slot| {
+                let mut actor = L::actor(&snapshot, ActMode::Explore);
+                let mut reset_rng = seeding::rng(seed, Stream::Reset, slot.worker, slot.index);
+                let mut act_rng = seeding::rng(seed, Stream::Act, slot.worker, slot.index);
+                let provenance = Provenance {
+                    worker: slot.worker,
+                    index: slot.index,
+                    policy_version: slot.policy_version,
+                };
+                let env = envs[slot.worker as usize].as_mut();
+                run_episode(env, &mut actor, &mut reset_rng, &mut act_rng, provenance)
+            })
+            .collect();
+        let mut learn_rng = seeding::rng(seed, Stream::Learn, 0, update);
+        learner.learn(&batch, &mut learn_rng as &mut dyn RngCore)?;
+        let current = UpdateStats::after(stats.as_ref(), &batch, learner.basis_size());
+        on_update(learner, &current);
+        let done = current.reached(target);
+        stats = Some(current);
+        if done {
+            break;
+        }
+    }
+    Ok(stats.expect("at least one update ran"))
+}
