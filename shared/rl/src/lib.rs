@@ -13,6 +13,7 @@
 
 pub mod algorithm;
 pub mod algorithms;
+pub mod config;
 pub mod env;
 pub mod envs;
 pub mod episode;
