@@ -1,1 +1,321 @@
-//! The learner service: owns the GP and the learning algorithm, turns episodes into policy snapshots.
+//! The learner service: the only owner of the model (the GP and its sparsification, or
+//! the policy parameters). It takes complete episodes from all workers, runs the same
+//! `Learner::learn` as the in-process loop, and publishes a new versioned snapshot after
+//! every update.
+//!
+//! - It waits for E episodes per update (E = the algorithm's `episodes_per_update`) from
+//!   any workers. On-policy learners use only episodes of the current version and count
+//!   the rest as stale; off-policy ones take every episode.
+//! - In deterministic mode it consumes episodes in the [`Schedule`]'s order, holding
+//!   early arrivals back, so it learns exactly what `inprocess::train` learns.
+//! - It reports progress to the launcher after every update, a `Finished` report with the
+//!   evaluation when the target is reached, and a `Closing` report with its final counts
+//!   when it is stopped (it keeps counting arrivals until then, so the launcher can check
+//!   that nothing was lost).
+
+use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::time::{Duration, Instant};
+
+use gprl_rl::inprocess::{Target, UpdateStats};
+use gprl_rl::schedule::Schedule;
+use gprl_rl::seeding::{self, Stream};
+use gprl_rl::{Episode, LearnError, Learner};
+use gprl_wire::codec::{encode_snapshot, read_episode};
+use gprl_wire::messages::{LearnerReport, ReportKind, SnapshotHeader};
+use gprl_wire::{channels, run, Access, RunId, Sender, ServiceNames, WireError};
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+
+/// How the learner is set up.
+#[derive(Clone, Copy, Debug)]
+pub struct LearnerOptions {
+    pub run: RunId,
+    pub workers: u32,
+    pub seed: u64,
+    pub target: Target,
+    pub deterministic: bool,
+    /// How long to poll for episodes before sleeping on the event service.
+    pub spin: Duration,
+}
+
+/// The greedy evaluation of the final policy, from the caller's `finish` callback.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FinalEvaluation {
+    pub mean_return: f64,
+    pub mean_steps: f64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    #[error(transparent)]
+    Wire(#[from] WireError),
+    #[error("the learner refused an update: {0}")]
+    Learn(#[from] LearnError),
+}
+
+/// How often the learner looks after its snapshot readers when nothing arrives: a reader
+/// that subscribed late gets the latest snapshot on the next look.
+const HOUSEKEEPING: Duration = Duration::from_millis(20);
+
+/// The counts behind every report.
+#[derive(Debug, Default)]
+struct Counts {
+    received: u64,
+    stale: u64,
+    refused: u64,
+    duplicates: u64,
+}
+
+/// Episodes that arrived and wait to be consumed.
+enum Queue {
+    /// Any order: the first E usable episodes make an update.
+    Arrival(VecDeque<Episode>),
+    /// Schedule order: keyed by global episode index.
+    Scheduled(Schedule, BTreeMap<u64, Episode>),
+}
+
+impl Queue {
+    fn push(&mut self, episode: Episode) {
+        match self {
+            Queue::Arrival(queue) => queue.push_back(episode),
+            Queue::Scheduled(schedule, pending) => {
+                pending.insert(schedule.global(episode.worker, episode.index), episode);
+            }
+        }
+    }
+
+    /// The next update's batch, if all of it is here.
+    fn next_batch(&mut self, update: u64, size: usize) -> Option<Vec<Episode>> {
+        match self {
+            Queue::Arrival(queue) => (queue.len() >= size).then(|| queue.drain(..size).collect()),
+            Queue::Scheduled(schedule, pending) => {
+                let globals: Vec<u64> = schedule
+                    .update(update)
+                    .map(|s| schedule.global(s.worker, s.index))
+                    .collect();
+                if !globals.iter().all(|g| pending.contains_key(g)) {
+                    return None;
+                }
+                Some(globals.iter().filter_map(|g| pending.remove(g)).collect())
+            }
+        }
+    }
+}
+
+/// Learn from the workers' episodes until stopped by SIGINT or SIGTERM. `finish` runs
+/// once, when the target is reached (evaluate, save parameters).
+pub fn learn<L: Learner>(
+    learner: &mut L,
+    options: LearnerOptions,
+    finish: impl FnOnce(&L) -> FinalEvaluation,
+) -> Result<UpdateStats, LearnerError> {
+    let started = Instant::now();
+    let node = run::node(options.run, "learner")?;
+    let names = ServiceNames::new(options.run);
+    // Subscribe before the first snapshot goes out: a worker that has a snapshot knows
+    // its episodes reach the learner.
+    let episodes = channels::episodes(&node, &names, Access::Open)?.receiver()?;
+    let reports = channels::learner_reports(&node, &names, Access::Open)?.sender(1)?;
+    let first = encode_snapshot(&learner.snapshot())?;
+    let snapshots = channels::snapshots(&node, &names, Access::Open)?.sender(first.len())?;
+    publish_snapshot(&snapshots, options.run, 0, &first)?;
+
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| WireError::ipc("create a waitset", e))?;
+    let _arrivals = waitset
+        .attach_notification(&episodes.listener)
+        .map_err(|e| WireError::ipc("attach a listener", e))?;
+    let _housekeeping = waitset
+        .attach_interval(HOUSEKEEPING)
+        .map_err(|e| WireError::ipc("attach an interval", e))?;
+
+    let batching = learner.batching();
+    let mut queue = if options.deterministic {
+        Queue::Scheduled(
+            Schedule::new(options.workers, batching.episodes_per_update),
+            BTreeMap::new(),
+        )
+    } else {
+        Queue::Arrival(VecDeque::new())
+    };
+    let mut seen = HashSet::new();
+    let mut counts = Counts::default();
+    let mut stats: Option<UpdateStats> = None;
+    let mut finish = Some(finish);
+    let mut version = 0u64;
+    for turn in 1u64.. {
+        if run::stop_requested_every(&node, turn) {
+            break;
+        }
+        // Short spin: under load the next episode is often microseconds away.
+        let spin_until = Instant::now() + options.spin;
+        while !episodes
+            .subscriber
+            .has_samples()
+            .map_err(|e| WireError::ipc("check for samples", e))?
+            && Instant::now() < spin_until
+        {
+            std::hint::spin_loop();
+        }
+        if !episodes
+            .subscriber
+            .has_samples()
+            .map_err(|e| WireError::ipc("check for samples", e))?
+        {
+            let outcome = waitset
+                .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, HOUSEKEEPING)
+                .map_err(|e| WireError::ipc("wait on the waitset", e))?;
+            snapshots.update_connections()?;
+            if matches!(
+                outcome,
+                WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest
+            ) {
+                break;
+            }
+        }
+        episodes.drain_wakeups()?;
+
+        while let Some(sample) = episodes.receive()? {
+            counts.received += 1;
+            let episode = match read_episode(sample.user_header(), sample.payload(), options.run.0)
+            {
+                Ok(episode) => episode,
+                Err(reason) => {
+                    tracing::warn!("refused an episode: {reason}");
+                    counts.refused += 1;
+                    continue;
+                }
+            };
+            drop(sample);
+            if !seen.insert((episode.worker, episode.index)) {
+                counts.duplicates += 1;
+            } else if finish.is_none() {
+                // Target reached: only counted from now on.
+            } else if batching.on_policy
+                && !options.deterministic
+                && episode.policy_version != version
+            {
+                counts.stale += 1;
+            } else {
+                queue.push(episode);
+            }
+        }
+
+        while finish.is_some() {
+            let Some(batch) = queue.next_batch(version, batching.episodes_per_update) else {
+                break;
+            };
+            let mut learn_rng = seeding::rng(options.seed, Stream::Learn, 0, version);
+            learner.learn(&batch, &mut learn_rng)?;
+            version += 1;
+            publish_snapshot(
+                &snapshots,
+                options.run,
+                version,
+                &encode_snapshot(&learner.snapshot())?,
+            )?;
+            let current = UpdateStats::after(stats.as_ref(), &batch, learner.basis_size());
+            publish_report(
+                &reports,
+                report(&options, &current, &counts, started, ReportKind::Update),
+            )?;
+            // On-policy: what waited in the queue was collected with the old version.
+            if let Queue::Arrival(waiting) = &mut queue {
+                if batching.on_policy {
+                    counts.stale += waiting.len() as u64;
+                    waiting.clear();
+                }
+            }
+            let reached = current.reached(options.target);
+            stats = Some(current);
+            if reached {
+                if let (Some(finish), Some(current)) = (finish.take(), stats.as_ref()) {
+                    let evaluation = finish(learner);
+                    let mut last =
+                        report(&options, current, &counts, started, ReportKind::Finished);
+                    last.eval_mean_return = evaluation.mean_return;
+                    last.eval_mean_steps = evaluation.mean_steps;
+                    publish_report(&reports, last)?;
+                }
+            }
+        }
+    }
+
+    // Stopped: count what is still in the buffer, then say goodbye with the final counts.
+    while let Some(_sample) = episodes.receive()? {
+        counts.received += 1;
+    }
+    let current = stats.unwrap_or(UpdateStats {
+        updates: 0,
+        episodes: 0,
+        env_steps: 0,
+        mean_return: 0.0,
+        mean_steps: 0.0,
+        basis_size: learner.basis_size(),
+    });
+    publish_report(
+        &reports,
+        report(&options, &current, &counts, started, ReportKind::Closing),
+    )?;
+    Ok(current)
+}
+
+fn publish_snapshot(
+    snapshots: &Sender<[u8], SnapshotHeader>,
+    run: RunId,
+    version: u64,
+    bytes: &[u8],
+) -> Result<(), WireError> {
+    let mut sample = snapshots
+        .publisher
+        .loan_slice_uninit(bytes.len())
+        .map_err(|e| WireError::ipc("loan a snapshot sample", e))?;
+    *sample.user_header_mut() = SnapshotHeader {
+        run_id: run.0,
+        version,
+        len: bytes.len() as u64,
+    };
+    sample
+        .write_from_slice(bytes)
+        .send()
+        .map_err(|e| WireError::ipc("send a snapshot", e))?;
+    snapshots.notify()
+}
+
+fn report(
+    options: &LearnerOptions,
+    stats: &UpdateStats,
+    counts: &Counts,
+    started: Instant,
+    kind: ReportKind,
+) -> LearnerReport {
+    LearnerReport {
+        run_id: options.run.0,
+        updates: stats.updates,
+        episodes: stats.episodes,
+        env_steps: stats.env_steps,
+        mean_return: stats.mean_return,
+        mean_steps: stats.mean_steps,
+        basis_size: stats.basis_size as u64,
+        received: counts.received,
+        stale: counts.stale,
+        refused: counts.refused,
+        duplicates: counts.duplicates,
+        wall_s: started.elapsed().as_secs_f64(),
+        kind,
+        eval_mean_return: f64::NAN,
+        eval_mean_steps: f64::NAN,
+    }
+}
+
+fn publish_report(
+    reports: &Sender<LearnerReport, ()>,
+    report: LearnerReport,
+) -> Result<(), WireError> {
+    reports
+        .publisher
+        .send_copy(report)
+        .map_err(|e| WireError::ipc("send a report", e))?;
+    reports.notify()
+}

@@ -1,0 +1,186 @@
+//! One run's shared-memory world: its id, its iceoryx2 configuration, the names and limits
+//! of its services, and a look at the files it left behind.
+//!
+//! Two runs on one host never meet: every service name starts with `gprl/<run id>/`, and
+//! every file the run creates in `/dev/shm` and `/tmp/iceoryx2` starts with the run's own
+//! prefix `iox2_gprl<run id>_`, so a run's leftovers can be found and checked.
+
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+use iceoryx2::config::Config;
+use iceoryx2::prelude::*;
+
+use crate::WireError;
+
+/// The identity of one run: 64 random bits, written as 16 hex digits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct RunId(pub u64);
+
+impl RunId {
+    /// A fresh id from the clock and the process id (unique enough for runs on one host).
+    pub fn fresh() -> Self {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        let mixed =
+            (nanos ^ (u64::from(std::process::id()) << 40)).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        Self(mixed ^ (mixed >> 29))
+    }
+
+    /// The prefix of every file this run creates.
+    pub fn file_prefix(&self) -> String {
+        format!("iox2_gprl{self}_")
+    }
+}
+
+impl fmt::Display for RunId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:016x}", self.0)
+    }
+}
+
+impl FromStr for RunId {
+    type Err = WireError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        u64::from_str_radix(s, 16)
+            .map(RunId)
+            .map_err(|_| WireError::BadRunId(s.to_owned()))
+    }
+}
+
+/// The iceoryx2 configuration every process of the run uses: the defaults with the run's
+/// file prefix.
+pub fn config(run: RunId) -> Result<Config, WireError> {
+    let mut config = Config::default();
+    config.global.prefix = FileName::new(run.file_prefix().as_bytes())
+        .map_err(|e| WireError::ipc("build the run's file prefix", e))?;
+    Ok(config)
+}
+
+/// A node of the run, named after its role (`learner`, `worker-3`, …). It handles SIGINT
+/// and SIGTERM: waits return, and loops end, when either arrives.
+pub fn node(run: RunId, role: &str) -> Result<Node<ipc::Service>, WireError> {
+    let name = NodeName::new(role).map_err(|e| WireError::ipc("name the node", e))?;
+    NodeBuilder::new()
+        .name(&name)
+        .config(&config(run)?)
+        .create::<ipc::Service>()
+        .map_err(|e| WireError::ipc("create the node", e))
+}
+
+/// The names of a run's services. Each data service has an event service of the same
+/// name that wakes its receivers.
+#[derive(Clone, Debug)]
+pub struct ServiceNames {
+    root: String,
+}
+
+impl ServiceNames {
+    pub fn new(run: RunId) -> Self {
+        Self {
+            root: format!("gprl/{run}"),
+        }
+    }
+
+    fn name(&self, tail: &str) -> Result<ServiceName, WireError> {
+        let full = format!("{}/{tail}", self.root);
+        ServiceName::new(&full).map_err(|e| WireError::ipc("build a service name", e))
+    }
+
+    /// Complete episodes, from every worker to the learner.
+    pub fn episodes(&self) -> Result<ServiceName, WireError> {
+        self.name("episodes")
+    }
+
+    /// Policy snapshots, from the learner to every worker.
+    pub fn snapshots(&self) -> Result<ServiceName, WireError> {
+        self.name("snapshots")
+    }
+
+    /// Requests from worker `w` to its simulator.
+    pub fn sim_requests(&self, worker: u32) -> Result<ServiceName, WireError> {
+        self.name(&format!("sim/{worker}/requests"))
+    }
+
+    /// Responses from simulator `w` to its worker.
+    pub fn sim_responses(&self, worker: u32) -> Result<ServiceName, WireError> {
+        self.name(&format!("sim/{worker}/responses"))
+    }
+
+    /// The learner's progress, to the launcher.
+    pub fn learner_reports(&self) -> Result<ServiceName, WireError> {
+        self.name("reports/learner")
+    }
+
+    /// The workers' published counts, to the launcher.
+    pub fn worker_reports(&self) -> Result<ServiceName, WireError> {
+        self.name("reports/workers")
+    }
+}
+
+/// The files of the run left in `/dev/shm` and `/tmp/iceoryx2` (recursively): empty after
+/// a clean shutdown.
+pub fn leftover_files(run: RunId) -> Vec<std::path::PathBuf> {
+    let prefix = run.file_prefix();
+    let mut found = Vec::new();
+    collect_with_prefix(Path::new("/dev/shm"), &prefix, &mut found);
+    collect_with_prefix(Path::new("/tmp/iceoryx2"), &prefix, &mut found);
+    found
+}
+
+fn collect_with_prefix(dir: &Path, prefix: &str, found: &mut Vec<std::path::PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        if entry.file_name().to_string_lossy().starts_with(prefix) {
+            found.push(path.clone());
+        }
+        if entry.file_type().is_ok_and(|t| t.is_dir()) {
+            collect_with_prefix(&path, prefix, found);
+        }
+    }
+}
+
+/// Remove what dead processes of the run left behind (a process killed by SIGKILL cannot
+/// clean up; whoever notices its death must). Returns the number of dead nodes cleaned.
+pub fn clean_dead_nodes(run: RunId) -> Result<usize, WireError> {
+    let config = config(run)?;
+    let mut cleaned = 0;
+    Node::<ipc::Service>::list(&config, |state| {
+        if let NodeState::Dead(view) = state {
+            if view.try_remove_stale_resources().is_ok() {
+                cleaned += 1;
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| WireError::ipc("list the run's nodes", e))?;
+    Ok(cleaned)
+}
+
+/// Remove the run's node counter (iceoryx2 keeps one persistent segment per domain, and
+/// the run's prefix makes a domain of its own). Call only after every process of the run
+/// has exited: the launcher does, after it has reaped its children.
+pub fn release_domain(run: RunId) -> Result<(), WireError> {
+    let config = config(run)?;
+    // SAFETY: iceoryx2 requires that no process uses the domain any more; the caller
+    // guarantees it, and the run prefix keeps every other run out of this domain.
+    unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config) }
+        .map_err(|e| WireError::ipc("remove the run's node counter", e))?;
+    Ok(())
+}
+
+/// Whether SIGINT or SIGTERM has arrived (the node's signal handler records them).
+pub fn stop_requested(node: &Node<ipc::Service>) -> bool {
+    node.wait(std::time::Duration::ZERO).is_err()
+}
+
+/// [`stop_requested`], looked at only every 64th call of a busy loop (the check is a
+/// system call; a busy loop needs it only a few times per second).
+pub fn stop_requested_every(node: &Node<ipc::Service>, count: u64) -> bool {
+    count % 64 == 0 && stop_requested(node)
+}
