@@ -1,1 +1,60 @@
-//! The learning algorithms, one file each, readable top to bottom.
+//! The learning algorithms, one file each, readable top to bottom, and
+//! [`AlgorithmConfig`]: every algorithm by name with its configuration.
+//!
+//! To add an algorithm: a module with a `Config` (serde, `deny_unknown_fields`, `default`,
+//! `validate`) and a [`Learner`] built by `new(config, env)`; then one variant and one arm
+//! in each `match` below.
+
+use serde::{Deserializer, Serialize, Serializer};
+
+use crate::algorithm::{LearnError, Learner};
+use crate::config::ConfigError;
+use crate::env::Environment;
+
+/// An algorithm with its configuration.
+#[derive(Clone, Debug, PartialEq)]
+pub enum AlgorithmConfig {}
+
+/// Receives the concrete learner an [`AlgorithmConfig`] builds: the one place where the
+/// algorithm's name turns into a type, for the in-process loop and the services alike.
+pub trait LearnerVisitor {
+    type Output;
+    fn visit<L: Learner + Send + 'static>(self, learner: L) -> Self::Output;
+}
+
+impl AlgorithmConfig {
+    /// The names `gprl` accepts for `run.algorithm`.
+    pub const NAMES: &'static [&'static str] = &[];
+
+    /// Read the configuration of the algorithm called `name` from `table`.
+    pub fn from_table<'de, D: Deserializer<'de>>(name: &str, _table: D) -> Result<Self, D::Error> {
+        Err(serde::de::Error::custom(format!(
+            "unknown algorithm `{name}` (known: {})",
+            Self::NAMES.join(", ")
+        )))
+    }
+
+    pub fn name(&self) -> &'static str {
+        match *self {}
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        match *self {}
+    }
+
+    /// Build the learner for `env` and hand it to `visitor`.
+    pub fn with_learner<V: LearnerVisitor>(
+        &self,
+        _env: &dyn Environment,
+        _visitor: V,
+    ) -> Result<V::Output, LearnError> {
+        match *self {}
+    }
+}
+
+impl Serialize for AlgorithmConfig {
+    /// Only the inner configuration: the name is stored beside it as `run.algorithm`.
+    fn serialize<S: Serializer>(&self, _serializer: S) -> Result<S::Ok, S::Error> {
+        match *self {}
+    }
+}
