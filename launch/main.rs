@@ -5,12 +5,19 @@
 //! command line and maps errors to exit codes (0 success, 2 bad input, 1 other failure).
 
 mod commands;
+mod config;
 mod exit;
+mod output;
+mod progress;
 
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "gprl", version, about = "Reinforcement learning with Gaussian-process value functions")]
+#[command(
+    name = "gprl",
+    version,
+    about = "Reinforcement learning with Gaussian-process value functions"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -18,6 +25,10 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Train: a preset, its overrides, in one process or as services.
+    Run(commands::run::RunArgs),
+    /// List the presets.
+    Presets,
     /// Fit the online GP to a CSV file and print `mean,var` for every test row.
     Gp(commands::gp::GpArgs),
 }
@@ -25,6 +36,8 @@ enum Command {
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Run(args) => commands::run::run(args),
+        Command::Presets => commands::presets::run(),
         Command::Gp(args) => commands::gp::run(args),
     };
     exit::exit_with(result)

@@ -1,3 +1,5 @@
 //! One module per subcommand.
 
 pub mod gp;
+pub mod presets;
+pub mod run;

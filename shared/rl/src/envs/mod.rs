@@ -54,6 +54,8 @@ impl Serialize for EnvConfig {
 
 impl<'de> Deserialize<'de> for EnvConfig {
     fn deserialize<D: Deserializer<'de>>(_deserializer: D) -> Result<Self, D::Error> {
-        Err(serde::de::Error::custom("an EnvConfig is read with EnvConfig::from_table"))
+        Err(serde::de::Error::custom(
+            "an EnvConfig is read with EnvConfig::from_table",
+        ))
     }
 }

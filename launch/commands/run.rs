@@ -1,0 +1,163 @@
+//! `gprl run PRESET`: resolve the configuration, then train, in this process
+//! (`--inprocess`) or across simulator, worker and learner processes.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use gprl_rl::algorithm::Learner;
+use gprl_rl::algorithms::LearnerVisitor;
+use gprl_rl::env::Environment;
+use gprl_rl::evaluation::{evaluate, Evaluation};
+use gprl_rl::inprocess;
+
+use crate::config::{self, Overrides, RunConfig};
+use crate::exit::bad_input;
+use crate::output::{RunOutput, Summary};
+use crate::progress::Progress;
+
+#[derive(Args)]
+pub struct RunArgs {
+    /// A preset name (`gprl presets` lists them) or a path to a TOML file.
+    pub preset: String,
+    /// Run the whole loop in this process instead of starting services.
+    #[arg(long)]
+    pub inprocess: bool,
+    /// Rollout workers (each with its own simulator).
+    #[arg(long)]
+    pub workers: Option<u32>,
+    /// Environments hosted by each simulator.
+    #[arg(long)]
+    pub envs_per_worker: Option<u32>,
+    /// Episodes per gradient step (sets `algorithm.episodes_per_step`).
+    #[arg(long)]
+    pub episodes_per_step: Option<u64>,
+    /// Stop after this many gradient steps.
+    #[arg(long, conflicts_with = "episodes")]
+    pub steps: Option<u64>,
+    /// Stop after this many episodes.
+    #[arg(long)]
+    pub episodes: Option<u64>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Consume episodes in schedule order, so that services reproduce `--inprocess`.
+    #[arg(long)]
+    pub deterministic: bool,
+    /// Output directory (default: runs/PRESET-seedS-TIME).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Override one configuration key, e.g. `--set algorithm.forgetting=0.99`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// A TOML file merged over the preset.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+impl RunArgs {
+    fn overrides(&self) -> Overrides {
+        Overrides {
+            config_file: self.config.clone(),
+            set: self.set.clone(),
+            seed: self.seed,
+            episodes: self.episodes,
+            steps: self.steps,
+            workers: self.workers,
+            envs_per_worker: self.envs_per_worker,
+            episodes_per_step: self.episodes_per_step,
+            deterministic: self.deterministic,
+        }
+    }
+}
+
+pub fn run(args: RunArgs) -> Result<()> {
+    let config = config::resolve(&args.preset, &args.overrides())?;
+    let out = args.out.clone().unwrap_or_else(|| default_out_dir(&config));
+    if !args.inprocess {
+        return Err(bad_input(
+            "the multi-process launcher is not built yet: pass --inprocess to run in one process",
+        ));
+    }
+    let summary = run_inprocess(&config, &out)?;
+    println!(
+        "{}: {} episodes, {} steps, eval mean return {:.2}, eval mean steps {:.1} -> {}",
+        summary.preset,
+        summary.episodes,
+        summary.gradient_steps,
+        summary.eval_mean_return,
+        summary.eval_mean_steps,
+        out.display()
+    );
+    Ok(())
+}
+
+fn default_out_dir(config: &RunConfig) -> PathBuf {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let name = Path::new(&config.preset)
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("run");
+    PathBuf::from("runs").join(format!("{name}-seed{}-{secs}", config.run.seed))
+}
+
+/// Train in this process with the configured worker layout and write the run's files.
+pub fn run_inprocess(config: &RunConfig, out: &Path) -> Result<Summary> {
+    let output = RunOutput::create(out, config)?;
+    let probe = config.env.build(None);
+    config
+        .algorithm
+        .with_learner(probe.as_ref(), InProcess { config, output })
+        .context("build the learner")?
+}
+
+struct InProcess<'a> {
+    config: &'a RunConfig,
+    output: RunOutput,
+}
+
+impl LearnerVisitor for InProcess<'_> {
+    type Output = Result<Summary>;
+
+    fn visit<L: Learner + Send + 'static>(self, mut learner: L) -> Result<Summary> {
+        let Self { config, mut output } = self;
+        let mut envs: Vec<Box<dyn Environment>> = (0..config.run.workers)
+            .map(|_| config.env.build(None))
+            .collect();
+        let mut eval_env = config.env.build(config.evaluation.max_steps);
+        let progress = Progress::new(config.target());
+        let every = config.evaluation.every;
+        let mut last_eval: Option<(u64, Evaluation)> = None;
+        let mut write_error = None;
+        let last = inprocess::train(
+            &mut learner,
+            &mut envs,
+            config.run.seed,
+            config.target(),
+            |learner, stats| {
+                let eval = (every > 0 && stats.updates % every == 0)
+                    .then(|| evaluate(learner, eval_env.as_mut(), config.evaluation.episodes));
+                if let Some(eval) = eval {
+                    last_eval = Some((stats.updates, eval));
+                }
+                if let Err(err) = output.row(stats, eval.as_ref()) {
+                    write_error.get_or_insert(err);
+                }
+                progress.update(stats, output.wall_s());
+            },
+        )
+        .context("training failed")?;
+        progress.finish();
+        if let Some(err) = write_error {
+            return Err(err);
+        }
+        let eval = match last_eval {
+            Some((updates, eval)) if updates == last.updates => eval,
+            _ => evaluate(&learner, eval_env.as_mut(), config.evaluation.episodes),
+        };
+        let summary = Summary::new(config, true, &last, &eval, output.wall_s());
+        output.finish(&summary, &learner.parameters())?;
+        Ok(summary)
+    }
+}

@@ -1,0 +1,454 @@
+//! The resolved configuration of a run: a preset, then `--config FILE` over it, then every
+//! `--set key=value`, then the command-line flags; read into typed structs, validated
+//! whole before anything runs. Every error names the key and exits with status 2.
+
+use std::fs;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use gprl_rl::algorithms::AlgorithmConfig;
+use gprl_rl::envs::EnvConfig;
+use gprl_rl::inprocess::Target;
+use serde::{Deserialize, Serialize};
+use toml::{Table, Value};
+
+use crate::exit::bad_input;
+
+include!(concat!(env!("OUT_DIR"), "/presets.rs"));
+
+/// The `[run]` table: what to run and for how long.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSettings {
+    /// Environment name (`gprl presets` lists them).
+    pub env: String,
+    /// Algorithm name.
+    pub algorithm: String,
+    /// Seed every random stream of the run derives from.
+    #[serde(default)]
+    pub seed: u64,
+    /// Stop after this many episodes (exactly one of `episodes` and `steps`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episodes: Option<u64>,
+    /// Stop after this many updates (gradient steps).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steps: Option<u64>,
+    /// Rollout workers (each with its own simulator).
+    #[serde(default = "one")]
+    pub workers: u32,
+    /// Environments each simulator hosts.
+    #[serde(default = "one")]
+    pub envs_per_worker: u32,
+    /// Consume episodes in schedule order so that a multi-process run reproduces the
+    /// in-process one.
+    #[serde(default)]
+    pub deterministic: bool,
+}
+
+fn one() -> u32 {
+    1
+}
+
+/// The `[evaluation]` table: how the greedy policy is judged.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvaluationSettings {
+    /// Episodes of the greedy policy, from fixed start states.
+    pub episodes: usize,
+    /// Step cap of an evaluation episode (a capped episode counts its cap); none: the
+    /// environment's own `max_steps`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_steps: Option<usize>,
+    /// Evaluate every this many updates (0: only at the end of the run).
+    pub every: u64,
+}
+
+impl Default for EvaluationSettings {
+    fn default() -> Self {
+        Self {
+            episodes: 100,
+            max_steps: None,
+            every: 0,
+        }
+    }
+}
+
+/// Everything a run needs, typed and validated.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunConfig {
+    /// The preset it started from.
+    pub preset: String,
+    pub run: RunSettings,
+    pub env: EnvConfig,
+    pub algorithm: AlgorithmConfig,
+    pub evaluation: EvaluationSettings,
+}
+
+impl RunConfig {
+    pub fn target(&self) -> Target {
+        match (self.run.episodes, self.run.steps) {
+            (Some(n), _) => Target::Episodes(n),
+            (None, Some(n)) => Target::Updates(n),
+            (None, None) => unreachable!("validated: one of run.episodes and run.steps is set"),
+        }
+    }
+
+    /// The fully resolved configuration as TOML: `gprl run --config` of it reproduces the run.
+    pub fn to_toml(&self) -> Result<String> {
+        #[derive(Serialize)]
+        struct Resolved<'a> {
+            run: &'a RunSettings,
+            env: &'a EnvConfig,
+            algorithm: &'a AlgorithmConfig,
+            evaluation: &'a EvaluationSettings,
+        }
+        let resolved = Resolved {
+            run: &self.run,
+            env: &self.env,
+            algorithm: &self.algorithm,
+            evaluation: &self.evaluation,
+        };
+        let body =
+            toml::to_string_pretty(&resolved).context("serialise the resolved configuration")?;
+        Ok(format!(
+            "# gprl run configuration, resolved from preset `{}`\n{body}",
+            self.preset
+        ))
+    }
+}
+
+/// What the command line contributes on top of the preset.
+#[derive(Clone, Debug, Default)]
+pub struct Overrides {
+    pub config_file: Option<std::path::PathBuf>,
+    /// `key=value` pairs, in order.
+    pub set: Vec<String>,
+    pub seed: Option<u64>,
+    pub episodes: Option<u64>,
+    pub steps: Option<u64>,
+    pub workers: Option<u32>,
+    pub envs_per_worker: Option<u32>,
+    pub episodes_per_step: Option<u64>,
+    pub deterministic: bool,
+}
+
+/// The TOML text of a preset: a name from `launch/presets/`, or a path to a TOML file.
+pub fn preset_text(preset: &str) -> Result<String> {
+    if let Some((_, text)) = PRESETS.iter().find(|(name, _)| *name == preset) {
+        return Ok((*text).to_owned());
+    }
+    let path = Path::new(preset);
+    if path.extension().is_some_and(|ext| ext == "toml") && path.is_file() {
+        return fs::read_to_string(path)
+            .with_context(|| format!("read preset file {}", path.display()));
+    }
+    let known: Vec<&str> = PRESETS.iter().map(|(name, _)| *name).collect();
+    Err(bad_input(format!(
+        "unknown preset `{preset}` (known: {}; or a path to a .toml file)",
+        known.join(", ")
+    )))
+}
+
+/// The first comment line of a preset: what `gprl presets` shows.
+pub fn preset_summary(text: &str) -> &str {
+    text.lines()
+        .find_map(|line| line.strip_prefix('#'))
+        .map_or("", str::trim)
+}
+
+/// Resolve a preset and the overrides into a validated configuration.
+pub fn resolve(preset: &str, overrides: &Overrides) -> Result<RunConfig> {
+    let mut table = parse_toml(&preset_text(preset)?, &format!("preset `{preset}`"))?;
+    if let Some(file) = &overrides.config_file {
+        let text = fs::read_to_string(file)
+            .map_err(|err| bad_input(format!("cannot read --config {}: {err}", file.display())))?;
+        merge(&mut table, parse_toml(&text, &file.display().to_string())?);
+    }
+    for pair in &overrides.set {
+        let (key, value) = pair
+            .split_once('=')
+            .ok_or_else(|| bad_input(format!("--set {pair}: expected key=value")))?;
+        set(&mut table, key.trim(), parse_value(value.trim()))?;
+    }
+    apply_flags(&mut table, overrides)?;
+    from_table(preset, table)
+}
+
+fn parse_toml(text: &str, origin: &str) -> Result<Table> {
+    text.parse::<Table>()
+        .map_err(|err| bad_input(format!("{origin} is not valid TOML: {}", err.message())))
+}
+
+/// A `--set` value: TOML if it parses as one (`0.5`, `true`, `[1, 2]`), else a string.
+fn parse_value(text: &str) -> Value {
+    format!("v = {text}")
+        .parse::<Table>()
+        .ok()
+        .and_then(|mut table| table.remove("v"))
+        .unwrap_or_else(|| Value::String(text.to_owned()))
+}
+
+/// Deep-merge `over` into `base`: tables merge key by key, anything else replaces.
+fn merge(base: &mut Table, over: Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(Value::Table(inner)), Value::Table(over_inner)) => merge(inner, over_inner),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
+    }
+}
+
+/// Set a dotted key such as `algorithm.learning_rate`.
+fn set(table: &mut Table, key: &str, value: Value) -> Result<()> {
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.len() < 2 || parts.iter().any(|part| part.is_empty()) {
+        return Err(bad_input(format!(
+            "--set {key}: keys name a table and a field, e.g. algorithm.learning_rate"
+        )));
+    }
+    let (field, tables) = parts.split_last().expect("at least two parts");
+    let mut current = table;
+    for part in tables {
+        let entry = current
+            .entry((*part).to_owned())
+            .or_insert_with(|| Value::Table(Table::new()));
+        current = entry
+            .as_table_mut()
+            .ok_or_else(|| bad_input(format!("--set {key}: `{part}` is not a table")))?;
+    }
+    current.insert((*field).to_owned(), value);
+    Ok(())
+}
+
+fn apply_flags(table: &mut Table, overrides: &Overrides) -> Result<()> {
+    let run = table
+        .entry("run")
+        .or_insert_with(|| Value::Table(Table::new()))
+        .as_table_mut()
+        .ok_or_else(|| bad_input("`run` must be a table"))?;
+    let as_int = |n: u64| Value::Integer(i64::try_from(n).unwrap_or(i64::MAX));
+    if let Some(seed) = overrides.seed {
+        run.insert("seed".into(), as_int(seed));
+    }
+    // A target on the command line replaces the preset's, whichever kind it was.
+    if let Some(episodes) = overrides.episodes {
+        run.remove("steps");
+        run.insert("episodes".into(), as_int(episodes));
+    }
+    if let Some(steps) = overrides.steps {
+        run.remove("episodes");
+        run.insert("steps".into(), as_int(steps));
+    }
+    if let Some(workers) = overrides.workers {
+        run.insert("workers".into(), as_int(workers.into()));
+    }
+    if let Some(k) = overrides.envs_per_worker {
+        run.insert("envs_per_worker".into(), as_int(k.into()));
+    }
+    if overrides.deterministic {
+        run.insert("deterministic".into(), Value::Boolean(true));
+    }
+    if let Some(e) = overrides.episodes_per_step {
+        set(table, "algorithm.episodes_per_step", as_int(e))?;
+    }
+    Ok(())
+}
+
+/// Read a table (a whole `Value`) into `T`, naming the failing key as `prefix.path`.
+fn typed<T: serde::de::DeserializeOwned>(prefix: &str, value: Value) -> Result<T> {
+    serde_path_to_error::deserialize(value).map_err(|err| {
+        let path = err.path().to_string();
+        let key = if path == "." {
+            prefix.to_owned()
+        } else {
+            format!("{prefix}.{path}")
+        };
+        bad_input(format!("{key}: {}", err.inner().message()))
+    })
+}
+
+fn from_table(preset: &str, mut table: Table) -> Result<RunConfig> {
+    for key in table.keys() {
+        if !matches!(key.as_str(), "run" | "env" | "algorithm" | "evaluation") {
+            return Err(bad_input(format!(
+                "unknown table `{key}` (a configuration has run, env, algorithm, evaluation)"
+            )));
+        }
+    }
+    let mut take = |name: &str| {
+        table
+            .remove(name)
+            .unwrap_or_else(|| Value::Table(Table::new()))
+    };
+    let run: RunSettings = typed("run", take("run"))?;
+    let env_table = take("env");
+    let algorithm_table = take("algorithm");
+    let evaluation: EvaluationSettings = typed("evaluation", take("evaluation"))?;
+
+    let env = read_registered("env", &run.env, env_table, |name, table| {
+        EnvConfig::from_table(name, table)
+    })?;
+    let algorithm = read_registered(
+        "algorithm",
+        &run.algorithm,
+        algorithm_table,
+        |name, table| AlgorithmConfig::from_table(name, table),
+    )?;
+
+    let config = RunConfig {
+        preset: preset.to_owned(),
+        run,
+        env,
+        algorithm,
+        evaluation,
+    };
+    validate(&config)?;
+    Ok(config)
+}
+
+/// Read the `[env]` or `[algorithm]` table of the kind `name` with its registry.
+fn read_registered<T>(
+    table_name: &str,
+    name: &str,
+    value: Value,
+    read: impl FnOnce(&str, TrackedValue<'_>) -> Result<T, toml::de::Error>,
+) -> Result<T> {
+    let mut track = serde_path_to_error::Track::new();
+    let result = read(
+        name,
+        serde_path_to_error::Deserializer::new(value, &mut track),
+    );
+    result.map_err(|err| {
+        let path = track.path().to_string();
+        let key = if path == "." {
+            table_name.to_owned()
+        } else {
+            format!("{table_name}.{path}")
+        };
+        bad_input(format!("{key}: {}", err.message()))
+    })
+}
+
+/// A TOML value that records the path of the key being read.
+type TrackedValue<'a> = serde_path_to_error::Deserializer<'a, 'a, Value>;
+
+fn validate(config: &RunConfig) -> Result<()> {
+    let run = &config.run;
+    match (run.episodes, run.steps) {
+        (Some(_), Some(_)) => {
+            return Err(bad_input(
+                "run: set one of `episodes` and `steps`, not both",
+            ))
+        }
+        (None, None) => {
+            return Err(bad_input(
+                "run: set `episodes` or `steps` (or pass --episodes / --steps)",
+            ))
+        }
+        (Some(0), _) | (_, Some(0)) => return Err(bad_input("run: the target must be at least 1")),
+        _ => {}
+    }
+    if run.workers == 0 {
+        return Err(bad_input("run.workers: at least 1 worker"));
+    }
+    if run.envs_per_worker == 0 {
+        return Err(bad_input(
+            "run.envs_per_worker: at least 1 environment per worker",
+        ));
+    }
+    if config.evaluation.episodes == 0 {
+        return Err(bad_input("evaluation.episodes: at least 1 episode"));
+    }
+    if config.evaluation.max_steps == Some(0) {
+        return Err(bad_input("evaluation.max_steps: at least 1 step"));
+    }
+    config
+        .env
+        .validate()
+        .map_err(|err| bad_input(format!("env.{err}")))?;
+    config
+        .algorithm
+        .validate()
+        .map_err(|err| bad_input(format!("algorithm.{err}")))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn table(text: &str) -> Table {
+        text.parse().expect("test TOML parses")
+    }
+
+    #[test]
+    fn set_values_parse_as_toml_or_fall_back_to_strings() {
+        assert_eq!(parse_value("0.5"), Value::Float(0.5));
+        assert_eq!(parse_value("3"), Value::Integer(3));
+        assert_eq!(parse_value("true"), Value::Boolean(true));
+        assert_eq!(
+            parse_value("mountain-car"),
+            Value::String("mountain-car".into())
+        );
+        assert_eq!(
+            parse_value("[1, 2]"),
+            Value::Array(vec![Value::Integer(1), Value::Integer(2)])
+        );
+    }
+
+    #[test]
+    fn set_reaches_nested_keys_and_refuses_bare_ones() {
+        let mut t = table("[algorithm]\nrate = 1.0\n");
+        set(&mut t, "algorithm.rate", Value::Float(0.5)).expect("nested key");
+        set(&mut t, "env.max_steps", Value::Integer(10)).expect("new table");
+        assert_eq!(t["algorithm"]["rate"], Value::Float(0.5));
+        assert_eq!(t["env"]["max_steps"], Value::Integer(10));
+        assert!(set(&mut t, "rate", Value::Float(1.0)).is_err());
+        assert!(set(&mut t, "algorithm.rate.x", Value::Float(1.0)).is_err());
+    }
+
+    #[test]
+    fn merge_is_deep() {
+        let mut base = table("[run]\nseed = 1\nepisodes = 5\n[env]\nmax_steps = 7\n");
+        merge(&mut base, table("[run]\nseed = 2\n"));
+        assert_eq!(base["run"]["seed"], Value::Integer(2));
+        assert_eq!(base["run"]["episodes"], Value::Integer(5));
+        assert_eq!(base["env"]["max_steps"], Value::Integer(7));
+    }
+
+    #[test]
+    fn command_line_target_replaces_the_presets() {
+        let mut t = table("[run]\nepisodes = 5\n");
+        let overrides = Overrides {
+            steps: Some(3),
+            ..Overrides::default()
+        };
+        apply_flags(&mut t, &overrides).expect("flags apply");
+        assert_eq!(t["run"].get("episodes"), None);
+        assert_eq!(t["run"]["steps"], Value::Integer(3));
+    }
+
+    #[test]
+    fn bad_run_tables_name_the_key() {
+        let err = typed::<RunSettings>(
+            "run",
+            Value::Table(table("env = 'x'\nalgorithm = 'y'\nseeed = 3\n")),
+        )
+        .expect_err("unknown key");
+        assert!(err.to_string().contains("seeed"), "{err}");
+        let err = typed::<RunSettings>(
+            "run",
+            Value::Table(table("env = 'x'\nalgorithm = 'y'\nseed = 'a'\n")),
+        )
+        .expect_err("wrong type");
+        assert!(err.to_string().starts_with("run.seed"), "{err}");
+    }
+
+    #[test]
+    fn unknown_presets_are_bad_input() {
+        let err = preset_text("no-such-preset").expect_err("unknown");
+        assert!(err.chain().any(|cause| cause.is::<crate::exit::BadInput>()));
+    }
+}

@@ -1,0 +1,149 @@
+//! What every run leaves behind in its output directory: `config.toml` (fully resolved),
+//! `metrics.csv` (one row per update), `summary.json` and `parameters.json` (every learned
+//! number, for comparing runs that must learn the same).
+
+use std::fs::{self, File};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use gprl_rl::evaluation::Evaluation;
+use gprl_rl::inprocess::UpdateStats;
+use serde::Serialize;
+
+use crate::config::RunConfig;
+
+const METRICS_HEADER: &str =
+    "step,episodes,env_steps,wall_s,mean_return,mean_steps,basis_size,eval_mean_return,eval_mean_steps";
+
+/// The files of one run, written as the run goes.
+pub struct RunOutput {
+    dir: PathBuf,
+    metrics: BufWriter<File>,
+    started: Instant,
+}
+
+/// `summary.json`: the run's outcome in one object.
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    pub preset: String,
+    pub env: String,
+    pub algorithm: String,
+    pub seed: u64,
+    pub workers: u32,
+    pub envs_per_worker: u32,
+    pub inprocess: bool,
+    pub deterministic: bool,
+    pub episodes: u64,
+    pub gradient_steps: u64,
+    pub env_steps: u64,
+    pub wall_s: f64,
+    pub env_steps_per_s: f64,
+    /// Mean return of the last update's episodes.
+    pub final_mean_return: f64,
+    pub eval_mean_return: f64,
+    pub eval_mean_steps: f64,
+    pub eval_episodes: usize,
+    pub basis_size: usize,
+    /// Episodes an on-policy learner received for an older policy version and skipped.
+    pub stale_episodes: u64,
+    /// Episodes refused at a boundary (malformed, non-finite, foreign run).
+    pub dropped_episodes: u64,
+    pub worker_restarts: u64,
+    pub learner_restarts: u64,
+}
+
+impl Summary {
+    /// The summary of a finished run; the fault counters start at zero.
+    pub fn new(
+        config: &RunConfig,
+        inprocess: bool,
+        last: &UpdateStats,
+        eval: &Evaluation,
+        wall_s: f64,
+    ) -> Self {
+        Self {
+            preset: config.preset.clone(),
+            env: config.run.env.clone(),
+            algorithm: config.run.algorithm.clone(),
+            seed: config.run.seed,
+            workers: config.run.workers,
+            envs_per_worker: config.run.envs_per_worker,
+            inprocess,
+            deterministic: config.run.deterministic,
+            episodes: last.episodes,
+            gradient_steps: last.updates,
+            env_steps: last.env_steps,
+            wall_s,
+            env_steps_per_s: last.env_steps as f64 / wall_s.max(1e-9),
+            final_mean_return: last.mean_return,
+            eval_mean_return: eval.mean_return,
+            eval_mean_steps: eval.mean_steps,
+            eval_episodes: config.evaluation.episodes,
+            basis_size: last.basis_size,
+            stale_episodes: 0,
+            dropped_episodes: 0,
+            worker_restarts: 0,
+            learner_restarts: 0,
+        }
+    }
+}
+
+impl RunOutput {
+    /// Create `dir` (and its parents), write `config.toml` and the metrics header.
+    pub fn create(dir: &Path, config: &RunConfig) -> Result<Self> {
+        fs::create_dir_all(dir)
+            .with_context(|| format!("create output directory {}", dir.display()))?;
+        let config_path = dir.join("config.toml");
+        fs::write(&config_path, config.to_toml()?)
+            .with_context(|| format!("write {}", config_path.display()))?;
+        let metrics_path = dir.join("metrics.csv");
+        let file = File::create(&metrics_path)
+            .with_context(|| format!("create {}", metrics_path.display()))?;
+        let mut metrics = BufWriter::new(file);
+        writeln!(metrics, "{METRICS_HEADER}")?;
+        Ok(Self {
+            dir: dir.to_owned(),
+            metrics,
+            started: Instant::now(),
+        })
+    }
+
+    /// Seconds since the output was created (the run's wall clock).
+    pub fn wall_s(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
+    }
+
+    /// Append one metrics row; the evaluation columns stay empty when none ran.
+    pub fn row(&mut self, stats: &UpdateStats, eval: Option<&Evaluation>) -> Result<()> {
+        let (eval_return, eval_steps) = eval.map_or((String::new(), String::new()), |e| {
+            (e.mean_return.to_string(), e.mean_steps.to_string())
+        });
+        writeln!(
+            self.metrics,
+            "{},{},{},{:.3},{},{},{},{eval_return},{eval_steps}",
+            stats.updates,
+            stats.episodes,
+            stats.env_steps,
+            self.wall_s(),
+            stats.mean_return,
+            stats.mean_steps,
+            stats.basis_size,
+        )?;
+        // Flushed per row: a run that is stopped keeps every row it reported.
+        self.metrics.flush().context("write metrics.csv")
+    }
+
+    /// Write `summary.json` and `parameters.json`.
+    pub fn finish(mut self, summary: &Summary, parameters: &[f64]) -> Result<()> {
+        self.metrics.flush().context("write metrics.csv")?;
+        let summary_path = self.dir.join("summary.json");
+        fs::write(&summary_path, serde_json::to_string_pretty(summary)? + "\n")
+            .with_context(|| format!("write {}", summary_path.display()))?;
+        let parameters_path = self.dir.join("parameters.json");
+        fs::write(&parameters_path, serde_json::to_string(parameters)? + "\n")
+            .with_context(|| format!("write {}", parameters_path.display()))?;
+        Ok(())
+    }
+}
