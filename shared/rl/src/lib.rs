@@ -14,11 +14,13 @@
 pub mod algorithm;
 pub mod algorithms;
 pub mod config;
+pub mod discrete;
 pub mod env;
 pub mod envs;
 pub mod episode;
 pub mod evaluation;
 pub mod inprocess;
+pub mod returns;
 pub mod rollout;
 pub mod schedule;
 pub mod seeding;

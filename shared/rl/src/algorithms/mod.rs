@@ -5,7 +5,9 @@
 //! `validate`) and a [`Learner`] built by `new(config, env)`; then one variant and one arm
 //! in each `match` below.
 
-use serde::{Deserializer, Serialize, Serializer};
+pub mod tabular_q;
+
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::algorithm::{LearnError, Learner};
 use crate::config::ConfigError;
@@ -13,7 +15,9 @@ use crate::env::Environment;
 
 /// An algorithm with its configuration.
 #[derive(Clone, Debug, PartialEq)]
-pub enum AlgorithmConfig {}
+pub enum AlgorithmConfig {
+    TabularQ(tabular_q::Config),
+}
 
 /// Receives the concrete learner an [`AlgorithmConfig`] builds: the one place where the
 /// algorithm's name turns into a type, for the in-process loop and the services alike.
@@ -22,39 +26,57 @@ pub trait LearnerVisitor {
     fn visit<L: Learner + Send + 'static>(self, learner: L) -> Self::Output;
 }
 
+/// A configuration that does not fit the environment, as a learning error.
+fn unfit(error: ConfigError) -> LearnError {
+    LearnError::Model(Box::new(error))
+}
+
 impl AlgorithmConfig {
     /// The names `gprl` accepts for `run.algorithm`.
-    pub const NAMES: &'static [&'static str] = &[];
+    pub const NAMES: &'static [&'static str] = &["tabular-q"];
 
     /// Read the configuration of the algorithm called `name` from `table`.
-    pub fn from_table<'de, D: Deserializer<'de>>(name: &str, _table: D) -> Result<Self, D::Error> {
-        Err(serde::de::Error::custom(format!(
-            "unknown algorithm `{name}` (known: {})",
-            Self::NAMES.join(", ")
-        )))
+    pub fn from_table<'de, D: Deserializer<'de>>(name: &str, table: D) -> Result<Self, D::Error> {
+        match name {
+            "tabular-q" => tabular_q::Config::deserialize(table).map(Self::TabularQ),
+            _ => Err(serde::de::Error::custom(format!(
+                "unknown algorithm `{name}` (known: {})",
+                Self::NAMES.join(", ")
+            ))),
+        }
     }
 
     pub fn name(&self) -> &'static str {
-        match *self {}
+        match self {
+            Self::TabularQ(_) => "tabular-q",
+        }
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
-        match *self {}
+        match self {
+            Self::TabularQ(config) => config.validate(),
+        }
     }
 
     /// Build the learner for `env` and hand it to `visitor`.
     pub fn with_learner<V: LearnerVisitor>(
         &self,
-        _env: &dyn Environment,
-        _visitor: V,
+        env: &dyn Environment,
+        visitor: V,
     ) -> Result<V::Output, LearnError> {
-        match *self {}
+        match self {
+            Self::TabularQ(config) => {
+                Ok(visitor.visit(tabular_q::TabularQ::new(config, env).map_err(unfit)?))
+            }
+        }
     }
 }
 
 impl Serialize for AlgorithmConfig {
     /// Only the inner configuration: the name is stored beside it as `run.algorithm`.
-    fn serialize<S: Serializer>(&self, _serializer: S) -> Result<S::Ok, S::Error> {
-        match *self {}
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Self::TabularQ(config) => config.serialize(serializer),
+        }
     }
 }

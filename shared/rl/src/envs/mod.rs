@@ -4,6 +4,9 @@
 //! `default`, a `max_steps` field, `validate`) and a type implementing
 //! [`Environment`]; then one variant and one arm in each `match` below.
 
+pub mod mountain_car;
+pub mod mountain_car_paper;
+
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::config::ConfigError;
@@ -11,49 +14,85 @@ use crate::env::Environment;
 
 /// An environment kind with its configuration.
 #[derive(Clone, Debug, PartialEq)]
-pub enum EnvConfig {}
+pub enum EnvConfig {
+    MountainCar(mountain_car::Config),
+    MountainCarPaper(mountain_car_paper::Config),
+}
 
 impl EnvConfig {
     /// The names `gprl` accepts for `run.env`, in the order `gprl presets` lists them.
-    pub const NAMES: &'static [&'static str] = &[];
+    pub const NAMES: &'static [&'static str] = &["mountain-car", "mountain-car-paper"];
 
     /// Read the configuration of the environment called `name` from `table`.
-    pub fn from_table<'de, D: Deserializer<'de>>(name: &str, _table: D) -> Result<Self, D::Error> {
-        Err(serde::de::Error::custom(format!(
-            "unknown environment `{name}` (known: {})",
-            Self::NAMES.join(", ")
-        )))
+    pub fn from_table<'de, D: Deserializer<'de>>(name: &str, table: D) -> Result<Self, D::Error> {
+        match name {
+            "mountain-car" => mountain_car::Config::deserialize(table).map(Self::MountainCar),
+            "mountain-car-paper" => {
+                mountain_car_paper::Config::deserialize(table).map(Self::MountainCarPaper)
+            }
+            _ => Err(serde::de::Error::custom(format!(
+                "unknown environment `{name}` (known: {})",
+                Self::NAMES.join(", ")
+            ))),
+        }
     }
 
     pub fn name(&self) -> &'static str {
-        match *self {}
+        match self {
+            Self::MountainCar(_) => "mountain-car",
+            Self::MountainCarPaper(_) => "mountain-car-paper",
+        }
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
-        match *self {}
+        match self {
+            Self::MountainCar(config) => config.validate(),
+            Self::MountainCarPaper(config) => config.validate(),
+        }
     }
 
     /// The step limit of an episode.
     pub fn max_steps(&self) -> usize {
-        match *self {}
+        match self {
+            Self::MountainCar(config) => config.max_steps,
+            Self::MountainCarPaper(config) => config.max_steps,
+        }
     }
 
     /// A fresh environment; `max_steps` overrides the configured step limit (evaluation
     /// uses its own cap).
-    pub fn build(&self, _max_steps: Option<usize>) -> Box<dyn Environment> {
-        match *self {}
+    pub fn build(&self, max_steps: Option<usize>) -> Box<dyn Environment> {
+        match self {
+            Self::MountainCar(config) => {
+                let config = mountain_car::Config {
+                    max_steps: max_steps.unwrap_or(config.max_steps),
+                };
+                Box::new(mountain_car::MountainCar::new(&config))
+            }
+            Self::MountainCarPaper(config) => {
+                let config = mountain_car_paper::Config {
+                    max_steps: max_steps.unwrap_or(config.max_steps),
+                };
+                Box::new(mountain_car_paper::MountainCarPaper::new(&config))
+            }
+        }
     }
 }
 
 impl Serialize for EnvConfig {
     /// Only the inner configuration: the name is stored beside it as `run.env`.
-    fn serialize<S: Serializer>(&self, _serializer: S) -> Result<S::Ok, S::Error> {
-        match *self {}
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Self::MountainCar(config) => config.serialize(serializer),
+            Self::MountainCarPaper(config) => config.serialize(serializer),
+        }
     }
 }
 
 impl<'de> Deserialize<'de> for EnvConfig {
     fn deserialize<D: Deserializer<'de>>(_deserializer: D) -> Result<Self, D::Error> {
-        Err(serde::de::Error::custom("an EnvConfig is read with EnvConfig::from_table"))
+        Err(serde::de::Error::custom(
+            "an EnvConfig is read with EnvConfig::from_table",
+        ))
     }
 }
