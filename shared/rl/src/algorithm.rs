@@ -54,7 +54,11 @@ pub enum LearnError {
 }
 
 /// The learning half of an algorithm: owns the model, consumes complete episodes.
-pub trait Learner {
+///
+/// A learner is plain data as a whole (`Serialize + DeserializeOwned`): the learner
+/// service checkpoints it and a restarted learner continues from it. It holds no random
+/// state of its own; every update gets its stream from [`crate::seeding`].
+pub trait Learner: Serialize + DeserializeOwned {
     /// What an actor needs to act: plain data that can cross a process boundary.
     type Snapshot: Clone + Serialize + DeserializeOwned + Send + 'static;
     type Actor: Actor;

@@ -226,6 +226,7 @@ impl Table {
 }
 
 /// The tabular Q-learner.
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TabularQ {
     table: Table,
     epsilon_decay: f64,
