@@ -9,6 +9,8 @@ mod config;
 mod exit;
 mod output;
 mod progress;
+mod supervisor;
+mod supervisor_run;
 
 use clap::{Parser, Subcommand};
 
@@ -29,6 +31,15 @@ enum Command {
     Run(commands::run::RunArgs),
     /// List the presets.
     Presets,
+    /// The simulator service of one worker (started by `gprl run`).
+    #[command(hide = true)]
+    Sim(commands::sim::SimArgs),
+    /// The rollout worker service (started by `gprl run`).
+    #[command(hide = true)]
+    Worker(commands::worker::WorkerArgs),
+    /// The learner service (started by `gprl run`).
+    #[command(hide = true)]
+    Learner(commands::learner::LearnerArgs),
     /// Fit the online GP to a CSV file and print `mean,var` for every test row.
     Gp(commands::gp::GpArgs),
 }
@@ -39,6 +50,9 @@ fn main() {
         Command::Run(args) => commands::run::run(args),
         Command::Presets => commands::presets::run(),
         Command::Gp(args) => commands::gp::run(args),
+        Command::Sim(args) => commands::sim::run(args),
+        Command::Worker(args) => commands::worker::run(args),
+        Command::Learner(args) => commands::learner::run(args),
     };
     exit::exit_with(result)
 }

@@ -52,6 +52,12 @@ pub struct Summary {
     pub dropped_episodes: u64,
     pub worker_restarts: u64,
     pub learner_restarts: u64,
+    /// Episodes the workers published, and the learner received (services only; the
+    /// in-process loop hands every episode over directly and reports its count).
+    pub episodes_published: u64,
+    pub episodes_received: u64,
+    /// Episodes whose (worker, index) arrived more than once.
+    pub duplicate_episodes: u64,
 }
 
 impl Summary {
@@ -86,6 +92,9 @@ impl Summary {
             dropped_episodes: 0,
             worker_restarts: 0,
             learner_restarts: 0,
+            episodes_published: last.episodes,
+            episodes_received: last.episodes,
+            duplicate_episodes: 0,
         }
     }
 }

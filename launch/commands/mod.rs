@@ -1,5 +1,8 @@
 //! One module per subcommand.
 
 pub mod gp;
+pub mod learner;
 pub mod presets;
 pub mod run;
+pub mod sim;
+pub mod worker;

@@ -12,7 +12,6 @@ use gprl_rl::evaluation::{evaluate, Evaluation};
 use gprl_rl::inprocess;
 
 use crate::config::{self, Overrides, RunConfig};
-use crate::exit::bad_input;
 use crate::output::{RunOutput, Summary};
 use crate::progress::Progress;
 
@@ -43,6 +42,9 @@ pub struct RunArgs {
     /// Consume episodes in schedule order, so that services reproduce `--inprocess`.
     #[arg(long)]
     pub deterministic: bool,
+    /// Microseconds a service polls for its next message before it sleeps on an event.
+    #[arg(long, default_value_t = 50, hide = true)]
+    pub spin_us: u64,
     /// Output directory (default: runs/PRESET-seedS-TIME).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -73,12 +75,11 @@ impl RunArgs {
 pub fn run(args: RunArgs) -> Result<()> {
     let config = config::resolve(&args.preset, &args.overrides())?;
     let out = args.out.clone().unwrap_or_else(|| default_out_dir(&config));
-    if !args.inprocess {
-        return Err(bad_input(
-            "the multi-process launcher is not built yet: pass --inprocess to run in one process",
-        ));
-    }
-    let summary = run_inprocess(&config, &out)?;
+    let summary = if args.inprocess {
+        run_inprocess(&config, &out)?
+    } else {
+        crate::supervisor_run::run_services(&config, &out, args.spin_us)?
+    };
     println!(
         "{}: {} episodes, {} steps, eval mean return {:.2}, eval mean steps {:.1} -> {}",
         summary.preset,

@@ -1,0 +1,189 @@
+//! The service processes of a run: how the launcher starts them (as children of its own
+//! executable, with the arguments in [`ServiceArgs`]), watches them, and stops them.
+//!
+//! Every child is reaped: a child that is not waited for stays a zombie, and iceoryx2
+//! never sees a zombie's node as dead. Children run in their own process group, so a
+//! Ctrl-C reaches only the launcher, which then stops them in order (workers first, so
+//! the learner can count everything they sent). Each child also asks the kernel for
+//! SIGTERM when the launcher dies (`PR_SET_PDEATHSIG`), so none outlives a killed launcher.
+
+use std::os::unix::process::CommandExt;
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use gprl_wire::RunId;
+
+use crate::config::{self, Overrides, RunConfig};
+
+/// The arguments every service subcommand takes (`gprl sim|worker|learner`).
+#[derive(Args, Clone, Debug)]
+pub struct ServiceArgs {
+    /// The run's id (16 hex digits): it names the run's services and files.
+    #[arg(long)]
+    pub run_id: String,
+    /// The run's resolved configuration (the `config.toml` in its output directory).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Microseconds to poll for the next message before sleeping on an event.
+    #[arg(long, default_value_t = 50)]
+    pub spin_us: u64,
+}
+
+impl ServiceArgs {
+    pub fn run(&self) -> Result<RunId> {
+        self.run_id.parse().context("--run-id")
+    }
+
+    pub fn resolved_config(&self) -> Result<RunConfig> {
+        config::resolve(&self.config.to_string_lossy(), &Overrides::default())
+    }
+
+    pub fn spin(&self) -> Duration {
+        Duration::from_micros(self.spin_us)
+    }
+
+    fn to_args(&self) -> Vec<String> {
+        vec![
+            "--run-id".into(),
+            self.run_id.clone(),
+            "--config".into(),
+            self.config.to_string_lossy().into_owned(),
+            "--spin-us".into(),
+            self.spin_us.to_string(),
+        ]
+    }
+}
+
+/// One running service process.
+struct Service {
+    role: String,
+    child: Child,
+    exited: Option<ExitStatus>,
+}
+
+/// The children of one run.
+pub struct Children {
+    services: Vec<Service>,
+    /// How long a child gets to stop after SIGTERM before it is killed.
+    grace: Duration,
+}
+
+impl Children {
+    pub fn new(grace: Duration) -> Self {
+        Self {
+            services: Vec::new(),
+            grace,
+        }
+    }
+
+    /// Start `gprl <subcommand> <service args> <extra>` as a child named `role`.
+    pub fn spawn(
+        &mut self,
+        role: &str,
+        subcommand: &str,
+        service: &ServiceArgs,
+        extra: &[String],
+    ) -> Result<()> {
+        let exe = std::env::current_exe().context("find the gprl executable")?;
+        let launcher = std::process::id() as libc::pid_t;
+        let mut command = Command::new(exe);
+        command
+            .arg(subcommand)
+            .args(service.to_args())
+            .args(extra)
+            .process_group(0);
+        // SAFETY: the closure runs in the child between fork and exec and calls only
+        // async-signal-safe functions (prctl, getppid, _exit).
+        unsafe {
+            command.pre_exec(move || {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                // The launcher may have died before prctl took effect.
+                if libc::getppid() != launcher {
+                    libc::_exit(1);
+                }
+                Ok(())
+            });
+        }
+        let child = command
+            .spawn()
+            .with_context(|| format!("start the {role}"))?;
+        self.services.push(Service {
+            role: role.to_owned(),
+            child,
+            exited: None,
+        });
+        Ok(())
+    }
+
+    /// Reap children that exited; fail naming the first one that did (in a running run,
+    /// every exit is unexpected).
+    pub fn check(&mut self) -> Result<()> {
+        for service in &mut self.services {
+            if service.exited.is_none() {
+                service.exited = service
+                    .child
+                    .try_wait()
+                    .with_context(|| format!("wait for the {}", service.role))?;
+                if let Some(status) = service.exited {
+                    bail!(
+                        "the {} exited unexpectedly ({status}); the run is stopped",
+                        service.role
+                    );
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Stop the children whose role starts with `prefix` (all for ""): SIGTERM, wait up
+    /// to the grace period, then SIGKILL; every one is reaped. Returns the roles that did
+    /// not exit cleanly.
+    pub fn stop(&mut self, prefix: &str) -> Vec<String> {
+        let chosen = |s: &Service| s.role.starts_with(prefix) && s.exited.is_none();
+        for service in self.services.iter().filter(|s| chosen(s)) {
+            signal(&service.child, libc::SIGTERM);
+        }
+        let deadline = Instant::now() + self.grace;
+        let mut unclean = Vec::new();
+        for service in self.services.iter_mut().filter(|s| chosen(s)) {
+            let status = loop {
+                match service.child.try_wait() {
+                    Ok(Some(status)) => break Some(status),
+                    Ok(None) if Instant::now() < deadline => {
+                        std::thread::sleep(Duration::from_millis(5))
+                    }
+                    Ok(None) | Err(_) => {
+                        let _ = service.child.kill();
+                        break service.child.wait().ok();
+                    }
+                }
+            };
+            if !status.is_some_and(|s| s.success()) {
+                unclean.push(format!(
+                    "{} ({})",
+                    service.role,
+                    status.map_or("lost".into(), |s| s.to_string())
+                ));
+            }
+            service.exited = status.or(Some(ExitStatus::default()));
+        }
+        unclean
+    }
+}
+
+impl Drop for Children {
+    /// Nothing outlives the launcher, whatever path it leaves by.
+    fn drop(&mut self) {
+        self.stop("");
+    }
+}
+
+fn signal(child: &Child, signal: libc::c_int) {
+    if let Ok(pid) = libc::pid_t::try_from(child.id()) {
+        // SAFETY: kill has no memory-safety preconditions; the pid is our unreaped child.
+        unsafe { libc::kill(pid, signal) };
+    }
+}
