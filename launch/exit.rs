@@ -24,7 +24,11 @@ pub fn exit_with(result: anyhow::Result<()>) -> ! {
     match result {
         Ok(()) => std::process::exit(0),
         Err(err) => {
-            let status = if err.chain().any(|cause| cause.is::<BadInput>()) { 2 } else { 1 };
+            let status = if err.chain().any(|cause| cause.is::<BadInput>()) {
+                2
+            } else {
+                1
+            };
             // One line: the whole cause chain joined, as `anyhow`'s alternate form prints it.
             eprintln!("error: {err:#}");
             std::process::exit(status)

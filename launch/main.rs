@@ -10,7 +10,11 @@ mod exit;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "gprl", version, about = "Reinforcement learning with Gaussian-process value functions")]
+#[command(
+    name = "gprl",
+    version,
+    about = "Reinforcement learning with Gaussian-process value functions"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -20,12 +24,15 @@ struct Cli {
 enum Command {
     /// Fit the online GP to a CSV file and print `mean,var` for every test row.
     Gp(commands::gp::GpArgs),
+    /// Step an environment from a given state with given actions and print the trajectory.
+    Replay(commands::replay::ReplayArgs),
 }
 
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Gp(args) => commands::gp::run(args),
+        Command::Replay(args) => commands::replay::run(args),
     };
     exit::exit_with(result)
 }
