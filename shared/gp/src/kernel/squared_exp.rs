@@ -1,0 +1,89 @@
+//! The squared-exponential kernel with ARD lengthscales, the default:
+//! k(a, b) = σ_f² · exp(−½ Σᵢ ((aᵢ − bᵢ)/ℓᵢ)²).
+
+use serde::{Deserialize, Serialize};
+
+use super::ard::Ard;
+use super::Kernel;
+use crate::GpError;
+
+/// Squared exponential (RBF) kernel with one lengthscale per input coordinate.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct SquaredExp {
+    ard: Ard,
+}
+
+impl SquaredExp {
+    /// A kernel on `lengthscales.len()` coordinates. Every lengthscale and the signal
+    /// variance must be finite and positive.
+    pub fn new(lengthscales: Vec<f64>, signal_var: f64) -> Result<Self, GpError> {
+        Ok(SquaredExp {
+            ard: Ard::new(lengthscales, signal_var)?,
+        })
+    }
+
+    /// The same lengthscale on every one of `dim` coordinates.
+    pub fn isotropic(dim: usize, lengthscale: f64, signal_var: f64) -> Result<Self, GpError> {
+        Self::new(vec![lengthscale; dim], signal_var)
+    }
+
+    pub fn lengthscales(&self) -> &[f64] {
+        &self.ard.lengthscales
+    }
+
+    pub fn signal_var(&self) -> f64 {
+        self.ard.signal_var
+    }
+}
+
+impl Kernel for SquaredExp {
+    fn dim(&self) -> usize {
+        self.ard.dim()
+    }
+
+    #[inline]
+    fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
+        self.ard.signal_var * (-0.5 * self.ard.scaled_sq_dist(a, b)).exp()
+    }
+
+    fn diag(&self, _x: &[f64]) -> f64 {
+        self.ard.signal_var
+    }
+
+    fn eval_rows(&self, rows: &[f64], x: &[f64], out: &mut [f64]) {
+        let dim = self.dim();
+        for (row, value) in rows.chunks_exact(dim).zip(out.iter_mut()) {
+            *value = self.ard.scaled_sq_dist(row, x);
+        }
+        // Exponentials in a separate loop: the distance loop stays free of calls.
+        for value in out.iter_mut() {
+            *value = self.ard.signal_var * (-0.5 * *value).exp();
+        }
+    }
+
+    fn log_params(&self) -> Vec<f64> {
+        self.ard.log_params()
+    }
+
+    fn param_names(&self) -> Vec<String> {
+        self.ard.param_names()
+    }
+
+    fn with_log_params(&self, log_params: &[f64]) -> Result<Self, GpError> {
+        Ok(SquaredExp {
+            ard: self.ard.with_log_params(log_params)?,
+        })
+    }
+
+    fn grad_log_params(&self, a: &[f64], b: &[f64], grad: &mut [f64]) {
+        // ∂k/∂log ℓᵢ = k · ((aᵢ − bᵢ)/ℓᵢ)², ∂k/∂log σ_f² = k.
+        let dim = self.dim();
+        self.ard.scaled_sq_terms(a, b, &mut grad[..dim]);
+        let k = self.eval(a, b);
+        for g in &mut grad[..dim] {
+            *g *= k;
+        }
+        grad[dim] = k;
+    }
+}

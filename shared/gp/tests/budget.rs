@@ -1,0 +1,63 @@
+//! Budget mode: the budget holds, forgetting works, and the product kernel is a product.
+
+mod common;
+
+use common::{rng, smooth, uniform_points};
+use gprl_gp::{ActionKernel, Kernel, OnlineGp, Sparsity, SquaredExp, StateAction};
+use proptest::prelude::*;
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+
+    #[test]
+    fn budget_is_never_exceeded(max_basis in 1usize..40, tol in 0.0f64..0.1, d in 1usize..4,
+                                n in 1usize..300, seed in any::<u64>()) {
+        let mut r = rng(seed);
+        let kernel = SquaredExp::isotropic(d, 0.6, 1.0).unwrap();
+        let mut gp = OnlineGp::new(kernel, 0.05, Sparsity::Budget { max_basis, novelty_tol: tol });
+        let xs = uniform_points(&mut r, n, d, -2.0, 2.0);
+        for x in xs.chunks(d) {
+            gp.update(x, smooth(x)).unwrap();
+            prop_assert!(gp.basis_len() <= max_basis);
+            prop_assert!(gp.basis_len() >= 1);
+        }
+        let p = gp.predict(&xs[..d]);
+        prop_assert!(p.mean.is_finite() && p.var > 0.0);
+    }
+}
+
+#[test]
+fn forgetting_scales_c_towards_the_prior() {
+    let kernel = SquaredExp::new(vec![0.5], 2.0).unwrap();
+    let mut gp = OnlineGp::new(kernel, 0.01, Sparsity::Exact);
+    for i in 0..10 {
+        let x = [i as f64 * 0.2];
+        gp.update(&x, x[0]).unwrap();
+    }
+    let before = gp.predict(&[0.5]);
+    gp.scale_covariance(0.5).unwrap();
+    let half = gp.predict(&[0.5]);
+    assert_eq!(half.mean, before.mean);
+    // var = k* + kᵀCk, so halving C halves the variance reduction.
+    assert!(((2.0 - half.var) - 0.5 * (2.0 - before.var)).abs() < 1e-12);
+    gp.scale_covariance(0.0).unwrap();
+    assert_eq!(gp.predict(&[0.5]).var, 2.0);
+}
+
+#[test]
+fn state_action_kernel_is_the_product_of_its_parts() {
+    let state = SquaredExp::new(vec![0.3, 0.7], 1.5).unwrap();
+    let continuous = StateAction::new(state.clone(), ActionKernel::continuous(vec![0.4]).unwrap());
+    let action_se = SquaredExp::new(vec![0.4], 1.0).unwrap();
+    let (a, b) = ([0.1, -0.2, 0.5], [0.4, 0.3, -0.1]);
+    let want = state.eval(&a[..2], &b[..2]) * action_se.eval(&a[2..], &b[2..]);
+    assert!((continuous.eval(&a, &b) - want).abs() < 1e-15);
+    assert_eq!(continuous.dim(), 3);
+
+    let discrete = StateAction::new(state.clone(), ActionKernel::discrete(0.3).unwrap());
+    let (s, t) = ([0.1, -0.2, 2.0], [0.4, 0.3, 2.0]);
+    assert_eq!(discrete.eval(&s, &t), state.eval(&s[..2], &t[..2]));
+    let u = [0.4, 0.3, 1.0];
+    assert!((discrete.eval(&s, &u) - 0.3 * state.eval(&s[..2], &u[..2])).abs() < 1e-15);
+    assert_eq!(discrete.diag(&s), 1.5);
+}
