@@ -11,7 +11,10 @@ pub struct ConfigError {
 
 impl ConfigError {
     pub fn new(key: impl Into<String>, reason: impl Into<String>) -> Self {
-        Self { key: key.into(), reason: reason.into() }
+        Self {
+            key: key.into(),
+            reason: reason.into(),
+        }
     }
 }
 
@@ -20,7 +23,10 @@ pub fn check_range(key: &str, value: f64, low: f64, high: f64) -> Result<(), Con
     if value.is_finite() && (low..=high).contains(&value) {
         Ok(())
     } else {
-        Err(ConfigError::new(key, format!("{value} is outside [{low}, {high}]")))
+        Err(ConfigError::new(
+            key,
+            format!("{value} is outside [{low}, {high}]"),
+        ))
     }
 }
 
@@ -29,6 +35,9 @@ pub fn check_positive(key: &str, value: f64) -> Result<(), ConfigError> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
-        Err(ConfigError::new(key, format!("{value} must be a positive number")))
+        Err(ConfigError::new(
+            key,
+            format!("{value} must be a positive number"),
+        ))
     }
 }

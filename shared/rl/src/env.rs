@@ -33,7 +33,12 @@ pub enum EnvError {
     #[error("state has {got} components, the environment has {expected}")]
     StateDim { expected: usize, got: usize },
     #[error("state component {index} is {value}, outside [{low}, {high}]")]
-    StateOutOfRange { index: usize, value: f64, low: f64, high: f64 },
+    StateOutOfRange {
+        index: usize,
+        value: f64,
+        low: f64,
+        high: f64,
+    },
     #[error("state component {index} is not finite")]
     NonFinite { index: usize },
 }
@@ -70,14 +75,22 @@ pub trait Environment: Send {
 /// Check a state given from outside against a dimension and a box.
 pub fn check_state(state: &[f64], bounds: &[(f64, f64)]) -> Result<(), EnvError> {
     if state.len() != bounds.len() {
-        return Err(EnvError::StateDim { expected: bounds.len(), got: state.len() });
+        return Err(EnvError::StateDim {
+            expected: bounds.len(),
+            got: state.len(),
+        });
     }
     for (index, (&value, &(low, high))) in state.iter().zip(bounds).enumerate() {
         if !value.is_finite() {
             return Err(EnvError::NonFinite { index });
         }
         if value < low || value > high {
-            return Err(EnvError::StateOutOfRange { index, value, low, high });
+            return Err(EnvError::StateOutOfRange {
+                index,
+                value,
+                low,
+                high,
+            });
         }
     }
     Ok(())

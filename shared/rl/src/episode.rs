@@ -71,7 +71,12 @@ impl Episode {
         self.state_dim > 0
             && self.rewards.len() == self.actions.len()
             && self.states.len() == (self.actions.len() + 1) * self.state_dim
-            && self.states.iter().chain(&self.actions).chain(&self.rewards).all(|v| v.is_finite())
+            && self
+                .states
+                .iter()
+                .chain(&self.actions)
+                .chain(&self.rewards)
+                .all(|v| v.is_finite())
     }
 }
 

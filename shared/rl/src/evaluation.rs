@@ -27,7 +27,11 @@ pub fn evaluate<L: Learner>(learner: &L, env: &mut dyn Environment, episodes: us
         let mut actor = L::actor(&snapshot, ActMode::Greedy);
         let mut reset_rng = seeding::rng(EVALUATION_SEED, Stream::Evaluation, 0, index);
         let mut act_rng = seeding::rng(EVALUATION_SEED, Stream::Act, 0, index);
-        let provenance = Provenance { worker: 0, index, policy_version: 0 };
+        let provenance = Provenance {
+            worker: 0,
+            index,
+            policy_version: 0,
+        };
         let episode = run_episode(env, &mut actor, &mut reset_rng, &mut act_rng, provenance);
         total_return += episode.total_return();
         total_steps += episode.len();

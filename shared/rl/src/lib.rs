@@ -19,6 +19,7 @@ pub mod envs;
 pub mod episode;
 pub mod evaluation;
 pub mod inprocess;
+pub mod returns;
 pub mod rollout;
 pub mod schedule;
 pub mod seeding;

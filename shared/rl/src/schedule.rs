@@ -24,8 +24,14 @@ pub struct Slot {
 
 impl Schedule {
     pub fn new(workers: u32, episodes_per_update: usize) -> Self {
-        assert!(workers > 0 && episodes_per_update > 0, "schedule needs workers and episodes");
-        Self { workers, episodes_per_update }
+        assert!(
+            workers > 0 && episodes_per_update > 0,
+            "schedule needs workers and episodes"
+        );
+        Self {
+            workers,
+            episodes_per_update,
+        }
     }
 
     /// The slot of global episode `g`.

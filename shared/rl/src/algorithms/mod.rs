@@ -5,15 +5,19 @@
 //! `validate`) and a [`Learner`] built by `new(config, env)`; then one variant and one arm
 //! in each `match` below.
 
-use serde::{Deserializer, Serialize, Serializer};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::algorithm::{LearnError, Learner};
 use crate::config::ConfigError;
 use crate::env::Environment;
 
+pub mod reinforce;
+
 /// An algorithm with its configuration.
 #[derive(Clone, Debug, PartialEq)]
-pub enum AlgorithmConfig {}
+pub enum AlgorithmConfig {
+    Reinforce(reinforce::Config),
+}
 
 /// Receives the concrete learner an [`AlgorithmConfig`] builds: the one place where the
 /// algorithm's name turns into a type, for the in-process loop and the services alike.
@@ -24,37 +28,50 @@ pub trait LearnerVisitor {
 
 impl AlgorithmConfig {
     /// The names `gprl` accepts for `run.algorithm`.
-    pub const NAMES: &'static [&'static str] = &[];
+    pub const NAMES: &'static [&'static str] = &["reinforce"];
 
     /// Read the configuration of the algorithm called `name` from `table`.
-    pub fn from_table<'de, D: Deserializer<'de>>(name: &str, _table: D) -> Result<Self, D::Error> {
-        Err(serde::de::Error::custom(format!(
-            "unknown algorithm `{name}` (known: {})",
-            Self::NAMES.join(", ")
-        )))
+    pub fn from_table<'de, D: Deserializer<'de>>(name: &str, table: D) -> Result<Self, D::Error> {
+        match name {
+            "reinforce" => reinforce::Config::deserialize(table).map(Self::Reinforce),
+            _ => Err(serde::de::Error::custom(format!(
+                "unknown algorithm `{name}` (known: {})",
+                Self::NAMES.join(", ")
+            ))),
+        }
     }
 
     pub fn name(&self) -> &'static str {
-        match *self {}
+        match self {
+            Self::Reinforce(_) => "reinforce",
+        }
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
-        match *self {}
+        match self {
+            Self::Reinforce(config) => config.validate(),
+        }
     }
 
     /// Build the learner for `env` and hand it to `visitor`.
     pub fn with_learner<V: LearnerVisitor>(
         &self,
-        _env: &dyn Environment,
-        _visitor: V,
+        env: &dyn Environment,
+        visitor: V,
     ) -> Result<V::Output, LearnError> {
-        match *self {}
+        match self {
+            Self::Reinforce(config) => {
+                Ok(visitor.visit(reinforce::Reinforce::new(config.clone(), env)?))
+            }
+        }
     }
 }
 
 impl Serialize for AlgorithmConfig {
     /// Only the inner configuration: the name is stored beside it as `run.algorithm`.
-    fn serialize<S: Serializer>(&self, _serializer: S) -> Result<S::Ok, S::Error> {
-        match *self {}
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Self::Reinforce(config) => config.serialize(serializer),
+        }
     }
 }

@@ -9,51 +9,73 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use crate::config::ConfigError;
 use crate::env::Environment;
 
+pub mod pole;
+
 /// An environment kind with its configuration.
 #[derive(Clone, Debug, PartialEq)]
-pub enum EnvConfig {}
+pub enum EnvConfig {
+    Pole(pole::Config),
+}
 
 impl EnvConfig {
     /// The names `gprl` accepts for `run.env`, in the order `gprl presets` lists them.
-    pub const NAMES: &'static [&'static str] = &[];
+    pub const NAMES: &'static [&'static str] = &["pole"];
 
     /// Read the configuration of the environment called `name` from `table`.
-    pub fn from_table<'de, D: Deserializer<'de>>(name: &str, _table: D) -> Result<Self, D::Error> {
-        Err(serde::de::Error::custom(format!(
-            "unknown environment `{name}` (known: {})",
-            Self::NAMES.join(", ")
-        )))
+    pub fn from_table<'de, D: Deserializer<'de>>(name: &str, table: D) -> Result<Self, D::Error> {
+        match name {
+            "pole" => pole::Config::deserialize(table).map(Self::Pole),
+            _ => Err(serde::de::Error::custom(format!(
+                "unknown environment `{name}` (known: {})",
+                Self::NAMES.join(", ")
+            ))),
+        }
     }
 
     pub fn name(&self) -> &'static str {
-        match *self {}
+        match self {
+            Self::Pole(_) => "pole",
+        }
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
-        match *self {}
+        match self {
+            Self::Pole(config) => config.validate(),
+        }
     }
 
     /// The step limit of an episode.
     pub fn max_steps(&self) -> usize {
-        match *self {}
+        match self {
+            Self::Pole(config) => config.max_steps,
+        }
     }
 
     /// A fresh environment; `max_steps` overrides the configured step limit (evaluation
     /// uses its own cap).
-    pub fn build(&self, _max_steps: Option<usize>) -> Box<dyn Environment> {
-        match *self {}
+    pub fn build(&self, max_steps: Option<usize>) -> Box<dyn Environment> {
+        match self {
+            Self::Pole(config) => Box::new(pole::Pole::new(pole::Config {
+                max_steps: max_steps.unwrap_or(config.max_steps),
+                ..config.clone()
+            })),
+        }
     }
 }
 
 impl Serialize for EnvConfig {
     /// Only the inner configuration: the name is stored beside it as `run.env`.
-    fn serialize<S: Serializer>(&self, _serializer: S) -> Result<S::Ok, S::Error> {
-        match *self {}
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Self::Pole(config) => config.serialize(serializer),
+        }
     }
 }
 
 impl<'de> Deserialize<'de> for EnvConfig {
     fn deserialize<D: Deserializer<'de>>(_deserializer: D) -> Result<Self, D::Error> {
-        Err(serde::de::Error::custom("an EnvConfig is read with EnvConfig::from_table"))
+        Err(serde::de::Error::custom(
+            "an EnvConfig is read with EnvConfig::from_table",
+        ))
     }
 }

@@ -1,0 +1,530 @@
+//! Episodic REINFORCE (Williams 1992; the paper's eq. 7) with a linear Gaussian policy.
+//!
+//! The policy draws a torque a ~ N(wᵀφ(s), σ²). One gradient step uses the E episodes
+//! collected with the current policy:
+//!
+//!   g = (1/E) Σ_episodes Σ_t ∇_w log π(a_t | s_t) · (G_t − b_t),
+//!
+//! with G_t the discounted return-to-go and b_t an optional baseline, then moves
+//! w ← w + α·g/|g| (normalised steps, the default) or w ← w + α·g (optionally clipped).
+//!
+//! The Gaussian policy, its actor, the gradient sum and the step rule are public: GP-
+//! REINFORCE ([`super::gp_reinforce`]) is the same algorithm with another weight in place
+//! of G_t − b_t.
+
+use rand::RngCore;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::algorithm::{ActMode, Actor, Batching, LearnError, Learner};
+use crate::config::{check_positive, check_range, ConfigError};
+use crate::env::{ActionSpace, Environment};
+use crate::envs::pole::wrapped_angle;
+use crate::episode::Episode;
+use crate::returns::discounted_returns;
+
+/// What the policy's mean is linear in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Features {
+    /// φ(s) = [θ wrapped to [−π, π), ω, 1] for an angle-and-velocity state (`pole`):
+    /// wrapping puts upright at 0 from both sides, so a linear policy is a PD controller.
+    AngleVelocityBias,
+    /// φ(s) = [s₁, …, s_d, 1]: the raw state and a bias.
+    StateBias,
+}
+
+impl Features {
+    /// Number of features for a state of `state_dim` components.
+    pub fn len(self, state_dim: usize) -> usize {
+        match self {
+            Features::AngleVelocityBias => 3,
+            Features::StateBias => state_dim + 1,
+        }
+    }
+
+    /// φ(s), bias last.
+    pub fn of(self, state: &[f64]) -> Vec<f64> {
+        match self {
+            Features::AngleVelocityBias => vec![wrapped_angle(state[0]), state[1], 1.0],
+            Features::StateBias => state.iter().copied().chain([1.0]).collect(),
+        }
+    }
+}
+
+/// What is subtracted from the return-to-go G_t.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Baseline {
+    /// Nothing: the plain estimator of eq. 7.
+    None,
+    /// The mean of all returns-to-go in the batch.
+    BatchMean,
+    /// b_t = the mean return-to-go at the same time step t over the *other* episodes of
+    /// the batch that lasted that long (leave-one-out keeps the estimate unbiased).
+    TimeMean,
+}
+
+/// The Gaussian policy and its gradient steps, shared by REINFORCE and GP-REINFORCE
+/// (the table `[algorithm.policy]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyConfig {
+    /// Features the policy mean is linear in: `angle-velocity-bias` ([wrapped θ, ω, 1])
+    /// or `state-bias` ([s, 1]).
+    pub features: Features,
+    /// Exploration noise σ of the Gaussian policy at the first gradient step.
+    pub sigma: f64,
+    /// σ after `sigma_decay_steps` gradient steps (linear schedule).
+    pub sigma_final: f64,
+    /// Gradient steps over which σ moves linearly from `sigma` to `sigma_final`
+    /// (0 = σ stays at `sigma`).
+    pub sigma_decay_steps: usize,
+    /// Learn log σ by the policy gradient too (then the schedule above is not used).
+    pub learn_sigma: bool,
+    /// Step size α.
+    pub learning_rate: f64,
+    /// Normalised steps w ← w + α·g/|g|: the step length is α whatever the gradient's
+    /// scale, only its direction is estimated.
+    pub normalise_steps: bool,
+    /// Without normalised steps: clip the gradient to this norm first (0 = no clipping).
+    pub max_grad_norm: f64,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        Self {
+            features: Features::AngleVelocityBias,
+            sigma: 3.0,
+            sigma_final: 3.0,
+            sigma_decay_steps: 0,
+            learn_sigma: false,
+            learning_rate: 1.0,
+            normalise_steps: true,
+            max_grad_norm: 0.0,
+        }
+    }
+}
+
+impl PolicyConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check_range("algorithm.policy.sigma", self.sigma, 1e-6, 1e6)?;
+        check_range("algorithm.policy.sigma_final", self.sigma_final, 1e-6, 1e6)?;
+        check_positive("algorithm.policy.learning_rate", self.learning_rate)?;
+        check_range(
+            "algorithm.policy.max_grad_norm",
+            self.max_grad_norm,
+            0.0,
+            1e12,
+        )?;
+        Ok(())
+    }
+
+    /// The scheduled σ at gradient step `step`.
+    fn scheduled_sigma(&self, step: u64) -> f64 {
+        if self.sigma_decay_steps == 0 {
+            return self.sigma;
+        }
+        let progress = (step as f64 / self.sigma_decay_steps as f64).min(1.0);
+        self.sigma + (self.sigma_final - self.sigma) * progress
+    }
+}
+
+/// Check that `features` fit `env` (continuous actions, the right state dimension).
+pub fn check_env(features: Features, env: &dyn Environment) -> Result<(), LearnError> {
+    let refuse = |reason: String| LearnError::Model(reason.into());
+    if !matches!(env.action_space(), ActionSpace::Continuous { .. }) {
+        return Err(refuse(
+            "a Gaussian policy needs a continuous action space".into(),
+        ));
+    }
+    if features == Features::AngleVelocityBias && env.state_dim() != 2 {
+        return Err(refuse(format!(
+            "features `angle-velocity-bias` need a 2-component state, the environment has {}",
+            env.state_dim()
+        )));
+    }
+    Ok(())
+}
+
+/// The policy a ~ N(wᵀφ(s), σ²): the snapshot REINFORCE publishes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GaussianPolicy {
+    pub features: Features,
+    pub weights: Vec<f64>,
+    pub sigma: f64,
+}
+
+impl GaussianPolicy {
+    /// The zero policy (mean action 0 everywhere).
+    pub fn zero(features: Features, state_dim: usize, sigma: f64) -> Self {
+        Self {
+            features,
+            weights: vec![0.0; features.len(state_dim)],
+            sigma,
+        }
+    }
+
+    /// The mean action wᵀφ(s).
+    pub fn mean(&self, state: &[f64]) -> f64 {
+        let phi = self.features.of(state);
+        phi.iter().zip(&self.weights).map(|(p, w)| p * w).sum()
+    }
+
+    /// ∇ log π(a | s) with respect to [w, log σ]:
+    /// ∂/∂w = (a − μ) φ / σ², ∂/∂log σ = (a − μ)²/σ² − 1.
+    pub fn grad_log_prob(&self, state: &[f64], action: f64) -> Vec<f64> {
+        let phi = self.features.of(state);
+        let z = (action - self.mean(state)) / self.sigma;
+        let mut grad: Vec<f64> = phi.iter().map(|p| z * p / self.sigma).collect();
+        grad.push(z * z - 1.0);
+        grad
+    }
+
+    /// log π(a | s).
+    pub fn log_prob(&self, state: &[f64], action: f64) -> f64 {
+        let z = (action - self.mean(state)) / self.sigma;
+        -0.5 * z * z - self.sigma.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln()
+    }
+}
+
+/// Acts with a [`GaussianPolicy`]: samples in [`ActMode::Explore`], the mean in
+/// [`ActMode::Greedy`]. The action is not clipped here; the environment clips what it
+/// applies, and the episode keeps the sampled action, so ∇ log π stays exact.
+pub struct PolicyActor {
+    policy: GaussianPolicy,
+    mode: ActMode,
+}
+
+impl PolicyActor {
+    pub fn new(policy: &GaussianPolicy, mode: ActMode) -> Self {
+        Self {
+            policy: policy.clone(),
+            mode,
+        }
+    }
+}
+
+impl Actor for PolicyActor {
+    fn act(&mut self, state: &[f64], rng: &mut dyn RngCore) -> f64 {
+        let mean = self.policy.mean(state);
+        match self.mode {
+            ActMode::Greedy => mean,
+            ActMode::Explore => {
+                let noise: f64 = StandardNormal.sample(rng);
+                mean + self.policy.sigma * noise
+            }
+        }
+    }
+}
+
+/// (1/E) Σ_episodes Σ_t ∇ log π(a_t | s_t) · weight(episode, t), over [w, log σ].
+pub fn policy_gradient(
+    policy: &GaussianPolicy,
+    episodes: &[Episode],
+    weights: &[Vec<f64>],
+) -> Vec<f64> {
+    let mut gradient = vec![0.0; policy.weights.len() + 1];
+    for (episode, episode_weights) in episodes.iter().zip(weights) {
+        for (t, &weight) in episode_weights.iter().enumerate() {
+            let grad = policy.grad_log_prob(episode.state(t), episode.actions[t]);
+            for (g, d) in gradient.iter_mut().zip(grad) {
+                *g += d * weight;
+            }
+        }
+    }
+    let n = episodes.len().max(1) as f64;
+    gradient.iter_mut().for_each(|g| *g /= n);
+    gradient
+}
+
+/// Move `policy` along `gradient` (over [w, log σ]) as `config` says, then set σ for
+/// gradient step `next_step` (its schedule, or the learned log σ).
+pub fn take_step(
+    policy: &mut GaussianPolicy,
+    config: &PolicyConfig,
+    mut gradient: Vec<f64>,
+    next_step: u64,
+) {
+    if !config.learn_sigma {
+        gradient.pop();
+        gradient.push(0.0);
+    }
+    let norm = gradient.iter().map(|g| g * g).sum::<f64>().sqrt();
+    let scale = if !norm.is_finite() || norm == 0.0 {
+        0.0
+    } else if config.normalise_steps {
+        config.learning_rate / norm
+    } else if config.max_grad_norm > 0.0 && norm > config.max_grad_norm {
+        config.learning_rate * config.max_grad_norm / norm
+    } else {
+        config.learning_rate
+    };
+    let (log_sigma_step, weight_steps) = gradient.split_last().expect("gradient has log σ");
+    for (w, g) in policy.weights.iter_mut().zip(weight_steps) {
+        *w += scale * g;
+    }
+    policy.sigma = if config.learn_sigma {
+        (policy.sigma.ln() + scale * log_sigma_step)
+            .exp()
+            .clamp(1e-6, 1e6)
+    } else {
+        config.scheduled_sigma(next_step)
+    };
+}
+
+/// REINFORCE's settings (the table `[algorithm]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Episodes E per gradient step (the paper: 4, compared with 20).
+    pub episodes_per_step: usize,
+    /// Discount γ of the return-to-go.
+    pub discount: f64,
+    /// Baseline subtracted from the return-to-go: `none`, `batch-mean` or `time-mean`.
+    pub baseline: Baseline,
+    /// The Gaussian policy and its step rule.
+    pub policy: PolicyConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            episodes_per_step: 4,
+            discount: 0.98,
+            baseline: Baseline::TimeMean,
+            policy: PolicyConfig::default(),
+        }
+    }
+}
+
+impl Config {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.episodes_per_step == 0 {
+            return Err(ConfigError::new(
+                "algorithm.episodes_per_step",
+                "must be at least 1",
+            ));
+        }
+        check_range("algorithm.discount", self.discount, 0.0, 1.0)?;
+        if self.baseline == Baseline::TimeMean && self.episodes_per_step < 2 {
+            return Err(ConfigError::new(
+                "algorithm.baseline",
+                "`time-mean` leaves one episode out and needs episodes_per_step ≥ 2",
+            ));
+        }
+        self.policy.validate()
+    }
+}
+
+/// The weights G_t − b_t of every step of every episode.
+pub fn baselined_returns(returns: &[Vec<f64>], baseline: Baseline) -> Vec<Vec<f64>> {
+    match baseline {
+        Baseline::None => returns.to_vec(),
+        Baseline::BatchMean => {
+            let count: usize = returns.iter().map(Vec::len).sum();
+            let mean = returns.iter().flatten().sum::<f64>() / count.max(1) as f64;
+            returns
+                .iter()
+                .map(|g| g.iter().map(|r| r - mean).collect())
+                .collect()
+        }
+        Baseline::TimeMean => {
+            let horizon = returns.iter().map(Vec::len).max().unwrap_or(0);
+            let mut sum = vec![0.0; horizon];
+            let mut count = vec![0usize; horizon];
+            for g in returns {
+                for (t, r) in g.iter().enumerate() {
+                    sum[t] += r;
+                    count[t] += 1;
+                }
+            }
+            returns
+                .iter()
+                .map(|g| {
+                    g.iter()
+                        .enumerate()
+                        .map(|(t, r)| {
+                            let others = count[t] - 1;
+                            let b = if others == 0 {
+                                0.0
+                            } else {
+                                (sum[t] - r) / others as f64
+                            };
+                            r - b
+                        })
+                        .collect()
+                })
+                .collect()
+        }
+    }
+}
+
+/// The REINFORCE learner: owns the policy.
+pub struct Reinforce {
+    config: Config,
+    policy: GaussianPolicy,
+    steps: u64,
+}
+
+impl Reinforce {
+    pub fn new(config: Config, env: &dyn Environment) -> Result<Self, LearnError> {
+        check_env(config.policy.features, env)?;
+        let policy =
+            GaussianPolicy::zero(config.policy.features, env.state_dim(), config.policy.sigma);
+        Ok(Self {
+            config,
+            policy,
+            steps: 0,
+        })
+    }
+
+    pub fn policy(&self) -> &GaussianPolicy {
+        &self.policy
+    }
+
+    /// The gradient estimate of one batch (over [w, log σ]), without taking a step.
+    pub fn gradient(&self, episodes: &[Episode]) -> Vec<f64> {
+        let gamma = self.config.discount;
+        let returns: Vec<Vec<f64>> = episodes
+            .iter()
+            .map(|e| discounted_returns(&e.rewards, gamma))
+            .collect();
+        let weights = baselined_returns(&returns, self.config.baseline);
+        policy_gradient(&self.policy, episodes, &weights)
+    }
+}
+
+impl Learner for Reinforce {
+    type Snapshot = GaussianPolicy;
+    type Actor = PolicyActor;
+
+    fn snapshot(&self) -> GaussianPolicy {
+        self.policy.clone()
+    }
+
+    fn actor(snapshot: &GaussianPolicy, mode: ActMode) -> PolicyActor {
+        PolicyActor::new(snapshot, mode)
+    }
+
+    fn batching(&self) -> Batching {
+        Batching {
+            episodes_per_update: self.config.episodes_per_step,
+            on_policy: true,
+        }
+    }
+
+    fn learn(&mut self, episodes: &[Episode], _rng: &mut dyn RngCore) -> Result<(), LearnError> {
+        if let Some(bad) = episodes.iter().find(|e| !e.is_well_formed()) {
+            return Err(LearnError::MalformedEpisode {
+                worker: bad.worker,
+                index: bad.index,
+            });
+        }
+        let gradient = self.gradient(episodes);
+        self.steps += 1;
+        take_step(&mut self.policy, &self.config.policy, gradient, self.steps);
+        Ok(())
+    }
+
+    fn basis_size(&self) -> usize {
+        0
+    }
+
+    fn parameters(&self) -> Vec<f64> {
+        self.policy
+            .weights
+            .iter()
+            .copied()
+            .chain([self.policy.sigma.ln()])
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::envs::pole::{Config as PoleConfig, Pole};
+    use crate::inprocess::{train, Target};
+
+    #[test]
+    fn grad_log_prob_matches_finite_differences() {
+        let policy = GaussianPolicy {
+            features: Features::AngleVelocityBias,
+            weights: vec![-3.0, 0.7, 0.4],
+            sigma: 1.7,
+        };
+        let state = [5.9, -0.8]; // wraps to −0.38
+        let action = 1.3;
+        let analytic = policy.grad_log_prob(&state, action);
+        let h = 1e-6;
+        for (i, &analytic_i) in analytic.iter().enumerate() {
+            let shifted = |delta: f64| {
+                let mut p = policy.clone();
+                if i < 3 {
+                    p.weights[i] += delta;
+                } else {
+                    p.sigma = (p.sigma.ln() + delta).exp();
+                }
+                p.log_prob(&state, action)
+            };
+            let numeric = (shifted(h) - shifted(-h)) / (2.0 * h);
+            assert!(
+                (numeric - analytic_i).abs() < 1e-6 * (1.0 + numeric.abs()),
+                "component {i}: analytic {analytic_i} vs numeric {numeric}"
+            );
+        }
+    }
+
+    #[test]
+    fn time_mean_baseline_leaves_each_episode_out() {
+        let returns = vec![vec![3.0, 1.0], vec![5.0], vec![1.0, 3.0]];
+        let weights = baselined_returns(&returns, Baseline::TimeMean);
+        assert_eq!(weights[0], vec![3.0 - 3.0, 1.0 - 3.0]);
+        assert_eq!(weights[1], vec![5.0 - 2.0]);
+        assert_eq!(weights[2], vec![1.0 - 4.0, 3.0 - 1.0]);
+    }
+
+    #[test]
+    fn normalised_steps_have_the_learning_rate_as_length() {
+        let config = PolicyConfig {
+            learning_rate: 0.5,
+            ..PolicyConfig::default()
+        };
+        let mut policy = GaussianPolicy::zero(Features::AngleVelocityBias, 2, 3.0);
+        take_step(&mut policy, &config, vec![3.0, 4.0, 0.0, 100.0], 1);
+        let expected = [0.3, 0.4, 0.0];
+        assert!(policy
+            .weights
+            .iter()
+            .zip(expected)
+            .all(|(w, e)| (w - e).abs() < 1e-12));
+        assert_eq!(policy.sigma, 3.0, "σ is not learned by default");
+    }
+
+    #[test]
+    fn reinforce_improves_the_zero_policy_on_pole() {
+        let config = Config {
+            episodes_per_step: 20,
+            ..Config::default()
+        };
+        let env = Pole::new(PoleConfig::default());
+        let mut learner = Reinforce::new(config, &env).unwrap();
+        let mut envs: Vec<Box<dyn Environment>> = vec![Box::new(env)];
+        let mut returns = Vec::new();
+        train(
+            &mut learner,
+            &mut envs,
+            7,
+            Target::Updates(30),
+            |_, stats| returns.push(stats.mean_return),
+        )
+        .unwrap();
+        let first: f64 = returns[..3].iter().sum::<f64>() / 3.0;
+        let last: f64 = returns[returns.len() - 3..].iter().sum::<f64>() / 3.0;
+        // The zero policy returns about 14; balancing for 100 steps returns up to 100.
+        assert!(first < 25.0 && last > 50.0, "first {first}, last {last}");
+        // A balancing policy pushes against the lean and the fall: negative P and D gains.
+        assert!(learner.policy().weights[0] < 0.0 && learner.policy().weights[1] < 0.0);
+    }
+}
