@@ -14,6 +14,7 @@
 pub mod algorithm;
 pub mod algorithms;
 pub mod config;
+pub mod discrete;
 pub mod env;
 pub mod envs;
 pub mod episode;

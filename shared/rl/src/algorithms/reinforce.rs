@@ -21,7 +21,7 @@ use crate::config::{check_positive, check_range, ConfigError};
 use crate::env::{ActionSpace, Environment};
 use crate::envs::pole::wrapped_angle;
 use crate::episode::Episode;
-use crate::returns::discounted_returns;
+use crate::returns::returns_to_go;
 
 /// What the policy's mean is linear in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -131,18 +131,21 @@ impl PolicyConfig {
 }
 
 /// Check that `features` fit `env` (continuous actions, the right state dimension).
-pub fn check_env(features: Features, env: &dyn Environment) -> Result<(), LearnError> {
-    let refuse = |reason: String| LearnError::Model(reason.into());
+pub fn check_env(features: Features, env: &dyn Environment) -> Result<(), ConfigError> {
     if !matches!(env.action_space(), ActionSpace::Continuous { .. }) {
-        return Err(refuse(
-            "a Gaussian policy needs a continuous action space".into(),
+        return Err(ConfigError::new(
+            "run.env",
+            "a Gaussian policy needs an environment with continuous actions",
         ));
     }
     if features == Features::AngleVelocityBias && env.state_dim() != 2 {
-        return Err(refuse(format!(
-            "features `angle-velocity-bias` need a 2-component state, the environment has {}",
-            env.state_dim()
-        )));
+        return Err(ConfigError::new(
+            "algorithm.policy.features",
+            format!(
+                "`angle-velocity-bias` needs a 2-component state, the environment has {}",
+                env.state_dim()
+            ),
+        ));
     }
     Ok(())
 }
@@ -368,7 +371,7 @@ pub struct Reinforce {
 }
 
 impl Reinforce {
-    pub fn new(config: Config, env: &dyn Environment) -> Result<Self, LearnError> {
+    pub fn new(config: Config, env: &dyn Environment) -> Result<Self, ConfigError> {
         check_env(config.policy.features, env)?;
         let policy =
             GaussianPolicy::zero(config.policy.features, env.state_dim(), config.policy.sigma);
@@ -388,7 +391,7 @@ impl Reinforce {
         let gamma = self.config.discount;
         let returns: Vec<Vec<f64>> = episodes
             .iter()
-            .map(|e| discounted_returns(&e.rewards, gamma))
+            .map(|e| returns_to_go(&e.rewards, gamma))
             .collect();
         let weights = baselined_returns(&returns, self.config.baseline);
         policy_gradient(&self.policy, episodes, &weights)

@@ -4,26 +4,34 @@
 //! `default`, a `max_steps` field, `validate`) and a type implementing
 //! [`Environment`]; then one variant and one arm in each `match` below.
 
+pub mod mountain_car;
+pub mod mountain_car_paper;
+pub mod pole;
+
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::config::ConfigError;
 use crate::env::Environment;
 
-pub mod pole;
-
 /// An environment kind with its configuration.
 #[derive(Clone, Debug, PartialEq)]
 pub enum EnvConfig {
+    MountainCar(mountain_car::Config),
+    MountainCarPaper(mountain_car_paper::Config),
     Pole(pole::Config),
 }
 
 impl EnvConfig {
     /// The names `gprl` accepts for `run.env`, in the order `gprl presets` lists them.
-    pub const NAMES: &'static [&'static str] = &["pole"];
+    pub const NAMES: &'static [&'static str] = &["mountain-car", "mountain-car-paper", "pole"];
 
     /// Read the configuration of the environment called `name` from `table`.
     pub fn from_table<'de, D: Deserializer<'de>>(name: &str, table: D) -> Result<Self, D::Error> {
         match name {
+            "mountain-car" => mountain_car::Config::deserialize(table).map(Self::MountainCar),
+            "mountain-car-paper" => {
+                mountain_car_paper::Config::deserialize(table).map(Self::MountainCarPaper)
+            }
             "pole" => pole::Config::deserialize(table).map(Self::Pole),
             _ => Err(serde::de::Error::custom(format!(
                 "unknown environment `{name}` (known: {})",
@@ -34,12 +42,16 @@ impl EnvConfig {
 
     pub fn name(&self) -> &'static str {
         match self {
+            Self::MountainCar(_) => "mountain-car",
+            Self::MountainCarPaper(_) => "mountain-car-paper",
             Self::Pole(_) => "pole",
         }
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
         match self {
+            Self::MountainCar(config) => config.validate(),
+            Self::MountainCarPaper(config) => config.validate(),
             Self::Pole(config) => config.validate(),
         }
     }
@@ -47,6 +59,8 @@ impl EnvConfig {
     /// The step limit of an episode.
     pub fn max_steps(&self) -> usize {
         match self {
+            Self::MountainCar(config) => config.max_steps,
+            Self::MountainCarPaper(config) => config.max_steps,
             Self::Pole(config) => config.max_steps,
         }
     }
@@ -55,6 +69,18 @@ impl EnvConfig {
     /// uses its own cap).
     pub fn build(&self, max_steps: Option<usize>) -> Box<dyn Environment> {
         match self {
+            Self::MountainCar(config) => {
+                let config = mountain_car::Config {
+                    max_steps: max_steps.unwrap_or(config.max_steps),
+                };
+                Box::new(mountain_car::MountainCar::new(&config))
+            }
+            Self::MountainCarPaper(config) => {
+                let config = mountain_car_paper::Config {
+                    max_steps: max_steps.unwrap_or(config.max_steps),
+                };
+                Box::new(mountain_car_paper::MountainCarPaper::new(&config))
+            }
             Self::Pole(config) => Box::new(pole::Pole::new(pole::Config {
                 max_steps: max_steps.unwrap_or(config.max_steps),
                 ..config.clone()
@@ -67,6 +93,8 @@ impl Serialize for EnvConfig {
     /// Only the inner configuration: the name is stored beside it as `run.env`.
     fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
         match self {
+            Self::MountainCar(config) => config.serialize(serializer),
+            Self::MountainCarPaper(config) => config.serialize(serializer),
             Self::Pole(config) => config.serialize(serializer),
         }
     }
