@@ -364,6 +364,7 @@ pub fn baselined_returns(returns: &[Vec<f64>], baseline: Baseline) -> Vec<Vec<f6
 }
 
 /// The REINFORCE learner: owns the policy.
+#[derive(Serialize, Deserialize)]
 pub struct Reinforce {
     config: Config,
     policy: GaussianPolicy,
