@@ -1,1 +1,91 @@
-//! The learning algorithms, one file each, readable top to bottom.
+//! The learning algorithms, one file each, readable top to bottom, and
+//! [`AlgorithmConfig`]: every algorithm by name with its configuration.
+//!
+//! To add an algorithm: a module with a `Config` (serde, `deny_unknown_fields`, `default`,
+//! `validate`) and a [`Learner`] built by `new(config, env)`; then one variant and one arm
+//! in each `match` below.
+
+pub mod reinforce;
+pub mod tabular_q;
+
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+use crate::algorithm::{LearnError, Learner};
+use crate::config::ConfigError;
+use crate::env::Environment;
+
+/// An algorithm with its configuration.
+#[derive(Clone, Debug, PartialEq)]
+pub enum AlgorithmConfig {
+    TabularQ(tabular_q::Config),
+    Reinforce(reinforce::Config),
+}
+
+/// Receives the concrete learner an [`AlgorithmConfig`] builds: the one place where the
+/// algorithm's name turns into a type, for the in-process loop and the services alike.
+pub trait LearnerVisitor {
+    type Output;
+    fn visit<L: Learner + Send + 'static>(self, learner: L) -> Self::Output;
+}
+
+/// A configuration that does not fit the environment, as a learning error.
+fn unfit(error: ConfigError) -> LearnError {
+    LearnError::Model(Box::new(error))
+}
+
+impl AlgorithmConfig {
+    /// The names `gprl` accepts for `run.algorithm`.
+    pub const NAMES: &'static [&'static str] = &["tabular-q", "reinforce"];
+
+    /// Read the configuration of the algorithm called `name` from `table`.
+    pub fn from_table<'de, D: Deserializer<'de>>(name: &str, table: D) -> Result<Self, D::Error> {
+        match name {
+            "tabular-q" => tabular_q::Config::deserialize(table).map(Self::TabularQ),
+            "reinforce" => reinforce::Config::deserialize(table).map(Self::Reinforce),
+            _ => Err(serde::de::Error::custom(format!(
+                "unknown algorithm `{name}` (known: {})",
+                Self::NAMES.join(", ")
+            ))),
+        }
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::TabularQ(_) => "tabular-q",
+            Self::Reinforce(_) => "reinforce",
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        match self {
+            Self::TabularQ(config) => config.validate(),
+            Self::Reinforce(config) => config.validate(),
+        }
+    }
+
+    /// Build the learner for `env` and hand it to `visitor`.
+    pub fn with_learner<V: LearnerVisitor>(
+        &self,
+        env: &dyn Environment,
+        visitor: V,
+    ) -> Result<V::Output, LearnError> {
+        match self {
+            Self::TabularQ(config) => {
+                Ok(visitor.visit(tabular_q::TabularQ::new(config, env).map_err(unfit)?))
+            }
+            Self::Reinforce(config) => {
+                Ok(visitor.visit(reinforce::Reinforce::new(config.clone(), env).map_err(unfit)?))
+            }
+        }
+    }
+}
+
+impl Serialize for AlgorithmConfig {
+    /// Only the inner configuration: the name is stored beside it as `run.algorithm`.
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Self::TabularQ(config) => config.serialize(serializer),
+            Self::Reinforce(config) => config.serialize(serializer),
+        }
+    }
+}
