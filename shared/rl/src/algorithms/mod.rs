@@ -5,6 +5,7 @@
 //! `validate`) and a [`Learner`] built by `new(config, env)`; then one variant and one arm
 //! in each `match` below.
 
+pub mod reinforce;
 pub mod tabular_q;
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
@@ -17,6 +18,7 @@ use crate::env::Environment;
 #[derive(Clone, Debug, PartialEq)]
 pub enum AlgorithmConfig {
     TabularQ(tabular_q::Config),
+    Reinforce(reinforce::Config),
 }
 
 /// Receives the concrete learner an [`AlgorithmConfig`] builds: the one place where the
@@ -33,12 +35,13 @@ fn unfit(error: ConfigError) -> LearnError {
 
 impl AlgorithmConfig {
     /// The names `gprl` accepts for `run.algorithm`.
-    pub const NAMES: &'static [&'static str] = &["tabular-q"];
+    pub const NAMES: &'static [&'static str] = &["tabular-q", "reinforce"];
 
     /// Read the configuration of the algorithm called `name` from `table`.
     pub fn from_table<'de, D: Deserializer<'de>>(name: &str, table: D) -> Result<Self, D::Error> {
         match name {
             "tabular-q" => tabular_q::Config::deserialize(table).map(Self::TabularQ),
+            "reinforce" => reinforce::Config::deserialize(table).map(Self::Reinforce),
             _ => Err(serde::de::Error::custom(format!(
                 "unknown algorithm `{name}` (known: {})",
                 Self::NAMES.join(", ")
@@ -49,12 +52,14 @@ impl AlgorithmConfig {
     pub fn name(&self) -> &'static str {
         match self {
             Self::TabularQ(_) => "tabular-q",
+            Self::Reinforce(_) => "reinforce",
         }
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
         match self {
             Self::TabularQ(config) => config.validate(),
+            Self::Reinforce(config) => config.validate(),
         }
     }
 
@@ -68,6 +73,9 @@ impl AlgorithmConfig {
             Self::TabularQ(config) => {
                 Ok(visitor.visit(tabular_q::TabularQ::new(config, env).map_err(unfit)?))
             }
+            Self::Reinforce(config) => {
+                Ok(visitor.visit(reinforce::Reinforce::new(config.clone(), env).map_err(unfit)?))
+            }
         }
     }
 }
@@ -77,6 +85,7 @@ impl Serialize for AlgorithmConfig {
     fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
         match self {
             Self::TabularQ(config) => config.serialize(serializer),
+            Self::Reinforce(config) => config.serialize(serializer),
         }
     }
 }
