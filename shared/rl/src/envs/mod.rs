@@ -6,6 +6,7 @@
 
 pub mod mountain_car;
 pub mod mountain_car_paper;
+pub mod pole;
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
@@ -17,11 +18,12 @@ use crate::env::Environment;
 pub enum EnvConfig {
     MountainCar(mountain_car::Config),
     MountainCarPaper(mountain_car_paper::Config),
+    Pole(pole::Config),
 }
 
 impl EnvConfig {
     /// The names `gprl` accepts for `run.env`, in the order `gprl presets` lists them.
-    pub const NAMES: &'static [&'static str] = &["mountain-car", "mountain-car-paper"];
+    pub const NAMES: &'static [&'static str] = &["mountain-car", "mountain-car-paper", "pole"];
 
     /// Read the configuration of the environment called `name` from `table`.
     pub fn from_table<'de, D: Deserializer<'de>>(name: &str, table: D) -> Result<Self, D::Error> {
@@ -30,6 +32,7 @@ impl EnvConfig {
             "mountain-car-paper" => {
                 mountain_car_paper::Config::deserialize(table).map(Self::MountainCarPaper)
             }
+            "pole" => pole::Config::deserialize(table).map(Self::Pole),
             _ => Err(serde::de::Error::custom(format!(
                 "unknown environment `{name}` (known: {})",
                 Self::NAMES.join(", ")
@@ -41,6 +44,7 @@ impl EnvConfig {
         match self {
             Self::MountainCar(_) => "mountain-car",
             Self::MountainCarPaper(_) => "mountain-car-paper",
+            Self::Pole(_) => "pole",
         }
     }
 
@@ -48,6 +52,7 @@ impl EnvConfig {
         match self {
             Self::MountainCar(config) => config.validate(),
             Self::MountainCarPaper(config) => config.validate(),
+            Self::Pole(config) => config.validate(),
         }
     }
 
@@ -56,6 +61,7 @@ impl EnvConfig {
         match self {
             Self::MountainCar(config) => config.max_steps,
             Self::MountainCarPaper(config) => config.max_steps,
+            Self::Pole(config) => config.max_steps,
         }
     }
 
@@ -75,6 +81,10 @@ impl EnvConfig {
                 };
                 Box::new(mountain_car_paper::MountainCarPaper::new(&config))
             }
+            Self::Pole(config) => Box::new(pole::Pole::new(pole::Config {
+                max_steps: max_steps.unwrap_or(config.max_steps),
+                ..config.clone()
+            })),
         }
     }
 }
@@ -85,6 +95,7 @@ impl Serialize for EnvConfig {
         match self {
             Self::MountainCar(config) => config.serialize(serializer),
             Self::MountainCarPaper(config) => config.serialize(serializer),
+            Self::Pole(config) => config.serialize(serializer),
         }
     }
 }
