@@ -21,7 +21,9 @@
 
 mod batch;
 mod error;
+mod hyper;
 pub mod kernel;
+mod lbfgs;
 mod online;
 mod refit;
 mod sparsify;
@@ -29,6 +31,9 @@ mod state;
 mod sym;
 
 pub use error::GpError;
+pub use hyper::{
+    fit_hyperparameters, log_marginal_likelihood, FitOptions, Fitted, MarginalLikelihood,
+};
 pub use kernel::{ActionKernel, Kernel, Matern52, SquaredExp, StateAction};
 pub use online::{
     OnlineGp, Prediction, Sparsity, Stats, DEFAULT_PRUNE_FRACTION, DEFAULT_REFACTOR_EVERY,
