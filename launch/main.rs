@@ -42,6 +42,8 @@ enum Command {
     Learner(commands::learner::LearnerArgs),
     /// Fit the online GP to a CSV file and print `mean,var` for every test row.
     Gp(commands::gp::GpArgs),
+    /// Step an environment from a given state with given actions and print the trajectory.
+    Replay(commands::replay::ReplayArgs),
 }
 
 fn main() {
@@ -53,6 +55,7 @@ fn main() {
         Command::Sim(args) => commands::sim::run(args),
         Command::Worker(args) => commands::worker::run(args),
         Command::Learner(args) => commands::learner::run(args),
+        Command::Replay(args) => commands::replay::run(args),
     };
     exit::exit_with(result)
 }

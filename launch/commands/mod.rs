@@ -3,6 +3,7 @@
 pub mod gp;
 pub mod learner;
 pub mod presets;
+pub mod replay;
 pub mod run;
 pub mod sim;
 pub mod worker;

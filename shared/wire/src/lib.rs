@@ -4,11 +4,13 @@
 //! - [`messages`]: the `#[repr(C)]` plain-data types that live in shared memory;
 //! - [`run`]: a run's id, its iceoryx2 configuration, service names and leftover files;
 //! - [`channels`]: the services with their limits, and the sending and receiving ends;
-//! - [`codec`]: episodes to samples and back (checked), snapshots to bytes and back.
+//! - [`codec`]: episodes to samples and back (checked), snapshots to bytes and back;
+//! - [`checkpoint`]: checkpoint files (header, CRC, bincode body, atomic save).
 //!
 //! Every process links this one crate, so every process agrees on the types.
 
 pub mod channels;
+pub mod checkpoint;
 pub mod codec;
 pub mod messages;
 pub mod run;
