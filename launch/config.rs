@@ -43,6 +43,13 @@ pub struct RunSettings {
     /// in-process one.
     #[serde(default)]
     pub deterministic: bool,
+    /// Checkpoint the learner every this many updates (0: only at the end of the run).
+    #[serde(default = "ten")]
+    pub checkpoint_every: u64,
+}
+
+fn ten() -> u64 {
+    10
 }
 
 fn one() -> u32 {

@@ -2,7 +2,7 @@
 //! `metrics.csv` (one row per update), `summary.json` and `parameters.json` (every learned
 //! number, for comparing runs that must learn the same).
 
-use std::fs::{self, File};
+use std::fs::{self, File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -17,11 +17,16 @@ use crate::config::RunConfig;
 const METRICS_HEADER: &str =
     "step,episodes,env_steps,wall_s,mean_return,mean_steps,basis_size,eval_mean_return,eval_mean_steps";
 
+/// The learner's checkpoint inside a run's directory.
+pub const CHECKPOINT_FILE: &str = "checkpoint.bin";
+
 /// The files of one run, written as the run goes.
 pub struct RunOutput {
     dir: PathBuf,
     metrics: BufWriter<File>,
     started: Instant,
+    /// Wall-clock seconds of earlier segments of a resumed run.
+    earlier_wall_s: f64,
 }
 
 /// `summary.json`: the run's outcome in one object.
@@ -107,12 +112,62 @@ impl RunOutput {
             dir: dir.to_owned(),
             metrics,
             started: Instant::now(),
+            earlier_wall_s: 0.0,
         })
     }
 
-    /// Seconds since the output was created (the run's wall clock).
+    /// Reopen the output of a run resumed after update `updates`: rewrite `config.toml`
+    /// (the target may have grown), keep the metrics rows up to that update, drop the rest
+    /// (the resumed run writes them again), and append from there.
+    pub fn resume(
+        dir: &Path,
+        config: &RunConfig,
+        updates: u64,
+        earlier_wall_s: f64,
+    ) -> Result<Self> {
+        let config_path = dir.join("config.toml");
+        fs::write(&config_path, config.to_toml()?)
+            .with_context(|| format!("write {}", config_path.display()))?;
+        let metrics_path = dir.join("metrics.csv");
+        let old = fs::read_to_string(&metrics_path)
+            .with_context(|| format!("read {}", metrics_path.display()))?;
+        let step_of = |row: &str| {
+            row.split(',')
+                .next()
+                .and_then(|step| step.parse::<u64>().ok())
+        };
+        let mut kept = String::from(METRICS_HEADER);
+        for row in old
+            .lines()
+            .skip(1)
+            .filter(|row| step_of(row).is_some_and(|step| step <= updates))
+        {
+            kept.push('\n');
+            kept.push_str(row);
+        }
+        kept.push('\n');
+        fs::write(&metrics_path, kept)
+            .with_context(|| format!("rewrite {}", metrics_path.display()))?;
+        let file = OpenOptions::new()
+            .append(true)
+            .open(&metrics_path)
+            .with_context(|| format!("open {}", metrics_path.display()))?;
+        Ok(Self {
+            dir: dir.to_owned(),
+            metrics: BufWriter::new(file),
+            started: Instant::now(),
+            earlier_wall_s,
+        })
+    }
+
+    /// The run's wall clock in seconds (across resumed segments).
     pub fn wall_s(&self) -> f64 {
-        self.started.elapsed().as_secs_f64()
+        self.earlier_wall_s + self.started.elapsed().as_secs_f64()
+    }
+
+    /// Where the learner's checkpoint of this run lives.
+    pub fn checkpoint_path(&self) -> PathBuf {
+        self.dir.join(CHECKPOINT_FILE)
     }
 
     /// Append one metrics row; the evaluation columns stay empty when none ran.

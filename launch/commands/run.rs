@@ -9,17 +9,22 @@ use gprl_rl::algorithm::Learner;
 use gprl_rl::algorithms::LearnerVisitor;
 use gprl_rl::env::Environment;
 use gprl_rl::evaluation::{evaluate, Evaluation};
-use gprl_rl::inprocess;
+use gprl_rl::inprocess::{self, UpdateStats};
+use gprl_wire::checkpoint::{self, LearnerCheckpoint};
 
 use crate::config::{self, Overrides, RunConfig};
 use crate::exit::bad_input;
-use crate::output::{RunOutput, Summary};
+use crate::output::{RunOutput, Summary, CHECKPOINT_FILE};
 use crate::progress::Progress;
 
 #[derive(Args)]
 pub struct RunArgs {
     /// A preset name (`gprl presets` lists them) or a path to a TOML file.
-    pub preset: String,
+    #[arg(required_unless_present = "resume", conflicts_with = "resume")]
+    pub preset: Option<String>,
+    /// Continue the run in DIR from its checkpoint (its config.toml, plus any flags given).
+    #[arg(long, value_name = "DIR")]
+    pub resume: Option<PathBuf>,
     /// Run the whole loop in this process instead of starting services.
     #[arg(long)]
     pub inprocess: bool,
@@ -71,14 +76,38 @@ impl RunArgs {
 }
 
 pub fn run(args: RunArgs) -> Result<()> {
-    let config = config::resolve(&args.preset, &args.overrides())?;
-    let out = args.out.clone().unwrap_or_else(|| default_out_dir(&config));
+    let (config, out, resume) = match (&args.preset, &args.resume) {
+        (Some(preset), None) => {
+            let config = config::resolve(preset, &args.overrides())?;
+            let out = args.out.clone().unwrap_or_else(|| default_out_dir(&config));
+            (config, out, false)
+        }
+        (None, Some(dir)) => {
+            if args.out.as_ref().is_some_and(|out| out != dir) {
+                return Err(bad_input("--resume DIR writes into DIR: drop --out"));
+            }
+            let checkpoint = dir.join(CHECKPOINT_FILE);
+            if !checkpoint.is_file() {
+                return Err(bad_input(format!(
+                    "--resume {}: no checkpoint {}",
+                    dir.display(),
+                    checkpoint.display()
+                )));
+            }
+            let config = config::resolve(
+                &dir.join("config.toml").to_string_lossy(),
+                &args.overrides(),
+            )?;
+            (config, dir.clone(), true)
+        }
+        _ => unreachable!("clap requires exactly one of PRESET and --resume"),
+    };
     if !args.inprocess {
         return Err(bad_input(
             "the multi-process launcher is not built yet: pass --inprocess to run in one process",
         ));
     }
-    let summary = run_inprocess(&config, &out)?;
+    let summary = run_inprocess(config, &out, resume)?;
     println!(
         "{}: {} episodes, {} steps, eval mean return {:.2}, eval mean steps {:.1} -> {}",
         summary.preset,
@@ -102,46 +131,74 @@ fn default_out_dir(config: &RunConfig) -> PathBuf {
     PathBuf::from("runs").join(format!("{name}-seed{}-{secs}", config.run.seed))
 }
 
-/// Train in this process with the configured worker layout and write the run's files.
-pub fn run_inprocess(config: &RunConfig, out: &Path) -> Result<Summary> {
-    let output = RunOutput::create(out, config)?;
+/// Train in this process with the configured worker layout and write the run's files
+/// into `out`; with `resume`, continue from the checkpoint in `out`.
+pub fn run_inprocess(config: RunConfig, out: &Path, resume: bool) -> Result<Summary> {
     let probe = config.env.build(None);
-    config
-        .algorithm
-        .with_learner(probe.as_ref(), InProcess { config, output })
+    let algorithm = config.algorithm.clone();
+    algorithm
+        .with_learner(
+            probe.as_ref(),
+            InProcess {
+                config,
+                out,
+                resume,
+            },
+        )
         .context("build the learner")?
 }
 
 struct InProcess<'a> {
-    config: &'a RunConfig,
-    output: RunOutput,
+    config: RunConfig,
+    out: &'a Path,
+    resume: bool,
 }
 
 impl LearnerVisitor for InProcess<'_> {
     type Output = Result<Summary>;
 
-    fn visit<L: Learner + Send + 'static>(self, mut learner: L) -> Result<Summary> {
-        let Self { config, mut output } = self;
+    fn visit<L: Learner + Send + 'static>(self, fresh: L) -> Result<Summary> {
+        let Self {
+            mut config,
+            out,
+            resume,
+        } = self;
+        let (mut learner, resumed, mut output) = if resume {
+            let checkpoint: LearnerCheckpoint<L> = checkpoint::load(&out.join(CHECKPOINT_FILE))?;
+            config.preset = checkpoint.preset;
+            let output =
+                RunOutput::resume(out, &config, checkpoint.stats.updates, checkpoint.wall_s)?;
+            (checkpoint.learner, Some(checkpoint.stats), output)
+        } else {
+            (fresh, None, RunOutput::create(out, &config)?)
+        };
+        let config = &config;
         let mut envs: Vec<Box<dyn Environment>> = (0..config.run.workers)
             .map(|_| config.env.build(None))
             .collect();
         let mut eval_env = config.env.build(config.evaluation.max_steps);
         let progress = Progress::new(config.target());
-        let every = config.evaluation.every;
+        let (eval_every, checkpoint_every) = (config.evaluation.every, config.run.checkpoint_every);
         let mut last_eval: Option<(u64, Evaluation)> = None;
-        let mut write_error = None;
-        let last = inprocess::train(
+        let mut write_error: Option<anyhow::Error> = None;
+        let last = inprocess::train_from(
             &mut learner,
             &mut envs,
             config.run.seed,
             config.target(),
+            resumed,
             |learner, stats| {
-                let eval = (every > 0 && stats.updates % every == 0)
+                let eval = (eval_every > 0 && stats.updates % eval_every == 0)
                     .then(|| evaluate(learner, eval_env.as_mut(), config.evaluation.episodes));
                 if let Some(eval) = eval {
                     last_eval = Some((stats.updates, eval));
                 }
-                if let Err(err) = output.row(stats, eval.as_ref()) {
+                let mut written = output.row(stats, eval.as_ref());
+                if checkpoint_every > 0 && stats.updates % checkpoint_every == 0 {
+                    written =
+                        written.and_then(|()| save_checkpoint(&output, config, learner, stats));
+                }
+                if let Err(err) = written {
                     write_error.get_or_insert(err);
                 }
                 progress.update(stats, output.wall_s());
@@ -156,8 +213,25 @@ impl LearnerVisitor for InProcess<'_> {
             Some((updates, eval)) if updates == last.updates => eval,
             _ => evaluate(&learner, eval_env.as_mut(), config.evaluation.episodes),
         };
+        save_checkpoint(&output, config, &learner, &last)?;
         let summary = Summary::new(config, true, &last, &eval, output.wall_s());
         output.finish(&summary, &learner.parameters())?;
         Ok(summary)
     }
+}
+
+/// Checkpoint the learner with the run's counters, atomically.
+fn save_checkpoint<L: Learner>(
+    output: &RunOutput,
+    config: &RunConfig,
+    learner: &L,
+    stats: &UpdateStats,
+) -> Result<()> {
+    let state = LearnerCheckpoint {
+        preset: config.preset.clone(),
+        stats: stats.clone(),
+        wall_s: output.wall_s(),
+        learner,
+    };
+    Ok(checkpoint::save(&output.checkpoint_path(), &state)?)
 }

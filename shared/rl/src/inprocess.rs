@@ -2,6 +2,7 @@
 //! following the same [`Schedule`] as a deterministic multi-process run.
 
 use rand::RngCore;
+use serde::{Deserialize, Serialize};
 
 use crate::algorithm::{ActMode, LearnError, Learner};
 use crate::env::Environment;
@@ -19,8 +20,8 @@ pub enum Target {
     Episodes(u64),
 }
 
-/// What the loop reports after every update.
-#[derive(Clone, Debug, PartialEq)]
+/// What the loop reports after every update: also the counters a resumed run continues.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct UpdateStats {
     /// Updates done so far (1 after the first).
     pub updates: u64,
@@ -65,12 +66,30 @@ pub fn train<L: Learner>(
     envs: &mut [Box<dyn Environment>],
     seed: u64,
     target: Target,
+    on_update: impl FnMut(&L, &UpdateStats),
+) -> Result<UpdateStats, LearnError> {
+    train_from(learner, envs, seed, target, None, on_update)
+}
+
+/// [`train`], continuing after the update that `resumed` reports (a checkpointed learner
+/// with its counters): the schedule and the random streams pick up exactly where they
+/// were, so a resumed run learns what an uninterrupted one learns.
+pub fn train_from<L: Learner>(
+    learner: &mut L,
+    envs: &mut [Box<dyn Environment>],
+    seed: u64,
+    target: Target,
+    resumed: Option<UpdateStats>,
     mut on_update: impl FnMut(&L, &UpdateStats),
 ) -> Result<UpdateStats, LearnError> {
     let workers = u32::try_from(envs.len()).expect("worker count fits u32");
     let schedule = Schedule::new(workers, learner.batching().episodes_per_update);
-    let mut stats: Option<UpdateStats> = None;
-    for update in 0.. {
+    let first_update = resumed.as_ref().map_or(0, |stats| stats.updates);
+    let mut stats = resumed;
+    if stats.as_ref().is_some_and(|stats| stats.reached(target)) {
+        return Ok(stats.expect("checked above"));
+    }
+    for update in first_update.. {
         let snapshot = learner.snapshot();
         let batch: Vec<Episode> = schedule
             .update(update)
@@ -98,4 +117,53 @@ pub fn train<L: Learner>(
         }
     }
     Ok(stats.expect("at least one update ran"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algorithms::tabular_q::{self, TabularQ};
+    use crate::envs::mountain_car::{self, MountainCar};
+
+    fn envs(workers: usize) -> Vec<Box<dyn Environment>> {
+        (0..workers)
+            .map(|_| {
+                Box::new(MountainCar::new(&mountain_car::Config::default())) as Box<dyn Environment>
+            })
+            .collect()
+    }
+
+    fn learner() -> TabularQ {
+        TabularQ::new(&tabular_q::Config::default(), envs(1)[0].as_ref()).expect("default config")
+    }
+
+    #[test]
+    fn a_resumed_run_learns_what_an_uninterrupted_one_learns() {
+        let mut whole = learner();
+        let end = train(&mut whole, &mut envs(2), 7, Target::Updates(6), |_, _| {}).expect("train");
+
+        let mut first = learner();
+        let middle =
+            train(&mut first, &mut envs(2), 7, Target::Updates(3), |_, _| {}).expect("train");
+        let mut resumed = first.clone();
+        let mut seen = Vec::new();
+        let resumed_end = train_from(
+            &mut resumed,
+            &mut envs(2),
+            7,
+            Target::Updates(6),
+            Some(middle),
+            |_, s| seen.push(s.updates),
+        )
+        .expect("resume");
+
+        assert_eq!(seen, vec![4, 5, 6]);
+        assert_eq!(resumed_end, end);
+        assert_eq!(resumed.parameters(), whole.parameters());
+        assert_ne!(
+            first.parameters(),
+            whole.parameters(),
+            "the second half must have learned something"
+        );
+    }
 }

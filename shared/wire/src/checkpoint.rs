@@ -6,8 +6,9 @@ use std::fs::{self, File};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use gprl_rl::inprocess::UpdateStats;
 use serde::de::DeserializeOwned;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// The first bytes of every checkpoint file.
 const MAGIC: &[u8; 8] = b"GPRLCKPT";
@@ -15,6 +16,20 @@ const MAGIC: &[u8; 8] = b"GPRLCKPT";
 pub const FORMAT_VERSION: u32 = 1;
 /// Magic, version (u32), body length (u64), CRC-32 (u32), all little-endian.
 const HEADER_LEN: usize = 8 + 4 + 8 + 4;
+
+/// What a learner leaves behind to be continued from: the learner itself (model, policy,
+/// optimiser state) and the run's counters. Random streams need no state: they derive from
+/// the run seed and the counters.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct LearnerCheckpoint<L> {
+    /// The preset the run started from.
+    pub preset: String,
+    /// Counters after the last update the learner folded in.
+    pub stats: UpdateStats,
+    /// Wall-clock seconds the run had taken at the checkpoint.
+    pub wall_s: f64,
+    pub learner: L,
+}
 
 /// Why a checkpoint could not be written or read. Every variant names the file.
 #[derive(Debug, thiserror::Error)]
