@@ -26,7 +26,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Train: a preset, its overrides, in one process or as services.
-    Run(commands::run::RunArgs),
+    Run(Box<commands::run::RunArgs>),
     /// List the presets.
     Presets,
     /// Fit the online GP to a CSV file and print `mean,var` for every test row.
@@ -36,7 +36,7 @@ enum Command {
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Run(args) => commands::run::run(args),
+        Command::Run(args) => commands::run::run(*args),
         Command::Presets => commands::presets::run(),
         Command::Gp(args) => commands::gp::run(args),
     };
