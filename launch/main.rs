@@ -31,6 +31,8 @@ enum Command {
     Presets,
     /// Fit the online GP to a CSV file and print `mean,var` for every test row.
     Gp(commands::gp::GpArgs),
+    /// Step an environment from a given state with given actions and print the trajectory.
+    Replay(commands::replay::ReplayArgs),
 }
 
 fn main() {
@@ -39,6 +41,7 @@ fn main() {
         Command::Run(args) => commands::run::run(*args),
         Command::Presets => commands::presets::run(),
         Command::Gp(args) => commands::gp::run(args),
+        Command::Replay(args) => commands::replay::run(args),
     };
     exit::exit_with(result)
 }

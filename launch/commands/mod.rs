@@ -2,4 +2,5 @@
 
 pub mod gp;
 pub mod presets;
+pub mod replay;
 pub mod run;
