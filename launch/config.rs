@@ -371,14 +371,15 @@ fn validate(config: &RunConfig) -> Result<()> {
     if config.evaluation.max_steps == Some(0) {
         return Err(bad_input("evaluation.max_steps: at least 1 step"));
     }
+    // The errors name their keys in full (`algorithm.discount: …`).
     config
         .env
         .validate()
-        .map_err(|err| bad_input(format!("env.{err}")))?;
+        .map_err(|err| bad_input(err.to_string()))?;
     config
         .algorithm
         .validate()
-        .map_err(|err| bad_input(format!("algorithm.{err}")))?;
+        .map_err(|err| bad_input(err.to_string()))?;
     Ok(())
 }
 

@@ -19,7 +19,7 @@ use rand::{Rng, RngCore};
 use serde::{Deserialize, Serialize};
 
 use crate::algorithm::{ActMode, Actor, Batching, LearnError, Learner};
-use crate::config::{check_positive, check_range, ConfigError};
+use crate::config::{check_above_up_to, check_positive, check_range, ConfigError};
 use crate::discrete::{action_index, argmax};
 use crate::env::{ActionSpace, Environment, StepOutcome};
 use crate::episode::Episode;
@@ -68,7 +68,7 @@ impl Config {
             f64::MIN_POSITIVE,
             1.0,
         )?;
-        check_range("algorithm.discount", self.discount, f64::MIN_POSITIVE, 1.0)?;
+        check_above_up_to("algorithm.discount", self.discount, 0.0, 1.0)?;
         check_range("algorithm.epsilon", self.epsilon, 0.0, 1.0)?;
         check_range("algorithm.epsilon_decay", self.epsilon_decay, 0.0, 1.0)?;
         if self.cells.is_empty() || self.cells.contains(&0) {
