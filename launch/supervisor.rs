@@ -96,9 +96,11 @@ impl Children {
             .args(extra)
             .process_group(0);
         // SAFETY: the closure runs in the child between fork and exec and calls only
-        // async-signal-safe functions (prctl, getppid, _exit).
+        // async-signal-safe functions (sigprocmask, prctl, getppid, _exit).
         unsafe {
             command.pre_exec(move || {
+                // Until the child's node installs its handler (see `wire::run::node`).
+                gprl_wire::run::set_termination_signals_blocked(true);
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
                 // The launcher may have died before prctl took effect.
                 if libc::getppid() != launcher {

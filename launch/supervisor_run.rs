@@ -24,6 +24,8 @@ use crate::output::{RunOutput, Summary};
 use crate::progress::Progress;
 use crate::supervisor::{Children, ServiceArgs};
 
+/// The file in the output directory that holds the run's id.
+pub const RUN_ID_FILE: &str = "run_id";
 /// How long the launcher sleeps between looks at its children when no report arrives.
 const TICK: Duration = Duration::from_millis(50);
 /// How long a child gets to stop after SIGTERM.
@@ -52,6 +54,11 @@ pub fn run_services(config: &RunConfig, out: &Path, spin_us: u64) -> Result<Summ
 
 fn supervise(config: &RunConfig, out: &Path, run: RunId, spin_us: u64) -> Result<Summary> {
     let mut output = RunOutput::create(out, config)?;
+    // The run's id names its shared-memory files: written first, so whoever watches the
+    // run (the integration tests) can check that none is left behind.
+    let id_path = out.join(RUN_ID_FILE);
+    std::fs::write(&id_path, format!("{run}\n"))
+        .with_context(|| format!("write {}", id_path.display()))?;
     let node = wire_run::node(run, "launcher")?;
     let names = ServiceNames::new(run);
     let limits = Limits {

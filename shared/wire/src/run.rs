@@ -61,13 +61,40 @@ pub fn config(run: RunId) -> Result<Config, WireError> {
 
 /// A node of the run, named after its role (`learner`, `worker-3`, …). It handles SIGINT
 /// and SIGTERM: waits return, and loops end, when either arrives.
+///
+/// The launcher starts its children with both signals blocked (a stop request that came
+/// before the node's handler existed would kill the process the hard way, leaving its
+/// files); they are unblocked here, once the handler is in place, and one that arrived
+/// meanwhile is delivered now.
 pub fn node(run: RunId, role: &str) -> Result<Node<ipc::Service>, WireError> {
     let name = NodeName::new(role).map_err(|e| WireError::ipc("name the node", e))?;
-    NodeBuilder::new()
+    let node = NodeBuilder::new()
         .name(&name)
         .config(&config(run)?)
         .create::<ipc::Service>()
-        .map_err(|e| WireError::ipc("create the node", e))
+        .map_err(|e| WireError::ipc("create the node", e))?;
+    // iceoryx2 installs its signal handler on the first look for a termination request.
+    stop_requested(&node);
+    set_termination_signals_blocked(false);
+    Ok(node)
+}
+
+/// Block (or unblock) SIGINT and SIGTERM for this thread and the processes it starts.
+pub fn set_termination_signals_blocked(blocked: bool) {
+    // SAFETY: sigset operations on a local set; pthread_sigmask only changes this
+    // thread's mask. Async-signal-safe, so it may also run between fork and exec.
+    unsafe {
+        let mut set: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut set);
+        libc::sigaddset(&mut set, libc::SIGINT);
+        libc::sigaddset(&mut set, libc::SIGTERM);
+        let how = if blocked {
+            libc::SIG_BLOCK
+        } else {
+            libc::SIG_UNBLOCK
+        };
+        libc::pthread_sigmask(how, &set, std::ptr::null_mut());
+    }
 }
 
 /// The names of a run's services. Each data service has an event service of the same
@@ -174,9 +201,21 @@ pub fn release_domain(run: RunId) -> Result<(), WireError> {
     Ok(())
 }
 
-/// Whether SIGINT or SIGTERM has arrived (the node's signal handler records them).
+/// Set once a termination request was seen: iceoryx2 reports each signal only once.
+static STOP_SEEN: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Whether SIGINT or SIGTERM has arrived (the node's signal handler records them). Once
+/// true, it stays true.
 pub fn stop_requested(node: &Node<ipc::Service>) -> bool {
-    node.wait(std::time::Duration::ZERO).is_err()
+    use std::sync::atomic::Ordering;
+    if STOP_SEEN.load(Ordering::Relaxed) {
+        return true;
+    }
+    let requested = node.wait(std::time::Duration::ZERO).is_err();
+    if requested {
+        STOP_SEEN.store(true, Ordering::Relaxed);
+    }
+    requested
 }
 
 /// [`stop_requested`], looked at only every 64th call of a busy loop (the check is a
