@@ -1,0 +1,158 @@
+//! `gprl run --inprocess` as a user runs it: the real binary, real files.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+const PRESET: &str = "\
+# a small tabular run for tests
+[run]
+env = \"mountain-car-paper\"
+algorithm = \"tabular-q\"
+episodes = 12
+checkpoint_every = 4
+[evaluation]
+episodes = 1
+every = 3
+";
+
+fn gprl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_gprl"))
+        .args(args)
+        .output()
+        .expect("start gprl")
+}
+
+fn write_preset(dir: &Path) -> String {
+    let path = dir.join("small.toml");
+    std::fs::write(&path, PRESET).expect("write preset");
+    path.to_string_lossy().into_owned()
+}
+
+fn stderr(output: &Output) -> String {
+    String::from_utf8_lossy(&output.stderr).into_owned()
+}
+
+fn utf8(path: &Path) -> &str {
+    path.to_str().expect("temp paths are UTF-8")
+}
+
+#[test]
+fn a_run_leaves_config_metrics_summary_and_parameters() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let preset = write_preset(dir.path());
+    let out = dir.path().join("run");
+    let output = gprl(&[
+        "run",
+        &preset,
+        "--inprocess",
+        "--seed",
+        "3",
+        "--out",
+        utf8(&out),
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+
+    let metrics = std::fs::read_to_string(out.join("metrics.csv")).expect("metrics.csv");
+    let mut lines = metrics.lines();
+    assert!(lines
+        .next()
+        .expect("header")
+        .starts_with("step,episodes,env_steps,wall_s,mean_return,mean_steps,basis_size"));
+    let rows: Vec<Vec<&str>> = lines.map(|line| line.split(',').collect()).collect();
+    assert_eq!(rows.len(), 12, "one row per episode for Q-learning");
+    assert_eq!(rows[2][0], "3");
+    assert!(!rows[2][7].is_empty(), "evaluated every 3 updates");
+    assert!(rows[0][7].is_empty());
+
+    let summary = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    let summary: serde_json::Value = serde_json::from_str(&summary).expect("summary is JSON");
+    assert_eq!(summary["episodes"], 12);
+    assert_eq!(summary["seed"], 3);
+    assert_eq!(summary["env"], "mountain-car-paper");
+    for key in [
+        "env_steps_per_s",
+        "eval_mean_steps",
+        "stale_episodes",
+        "learner_restarts",
+    ] {
+        assert!(summary.get(key).is_some(), "summary.json lacks {key}");
+    }
+    let config = std::fs::read_to_string(out.join("config.toml")).expect("config.toml");
+    assert!(
+        config.contains("seed = 3") && config.contains("learning_rate"),
+        "{config}"
+    );
+
+    // The resolved config runs again as a preset of its own and learns the same.
+    let again = dir.path().join("again");
+    let resolved = out.join("config.toml");
+    let output = gprl(&["run", utf8(&resolved), "--inprocess", "--out", utf8(&again)]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let parameters =
+        |d: &Path| std::fs::read_to_string(d.join("parameters.json")).expect("parameters");
+    assert_eq!(parameters(&out), parameters(&again));
+}
+
+#[test]
+fn a_resumed_run_learns_exactly_what_an_uninterrupted_one_learns() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let preset = write_preset(dir.path());
+    let (whole, parts) = (dir.path().join("whole"), dir.path().join("parts"));
+    let run = |args: &[&str]| {
+        let output = gprl(&[&["run"], args, &["--inprocess"]].concat());
+        assert!(output.status.success(), "{}", stderr(&output));
+    };
+    run(&[&preset, "--out", utf8(&whole)]);
+    run(&[&preset, "--episodes", "5", "--out", utf8(&parts)]);
+    run(&["--resume", utf8(&parts), "--episodes", "12"]);
+
+    let read = |d: &Path, f: &str| std::fs::read_to_string(d.join(f)).expect("run file");
+    assert_eq!(
+        read(&whole, "parameters.json"),
+        read(&parts, "parameters.json")
+    );
+    assert_ne!(read(&whole, "parameters.json"), "[]\n");
+    // Resumed from the checkpoint after episode 5: rows 1..=5 kept, 6..=12 written again.
+    assert_eq!(read(&parts, "metrics.csv").lines().count(), 1 + 12);
+}
+
+#[test]
+fn bad_configuration_exits_2_naming_the_key_before_anything_runs() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let preset = write_preset(dir.path());
+    let out = dir.path().join("never");
+    let cases: &[(&[&str], &str)] = &[
+        (&["--set", "algorithm.discount=1.5"], "algorithm.discount"),
+        (
+            &["--set", "algorithm.learning_rate=-0.1"],
+            "algorithm.learning_rate",
+        ),
+        (&["--set", "algorithm.no_such_key=1"], "no_such_key"),
+        (&["--set", "run.seed=abc"], "run.seed"),
+        (&["--set", "env.max_steps=0"], "env.max_steps"),
+        (&["--set", "run.env=no-such-env"], "no-such-env"),
+        (&["--set", "nonsense"], "key=value"),
+        (
+            &["--set", "run.episodes=3", "--set", "run.steps=3"],
+            "not both",
+        ),
+    ];
+    for (extra, expected) in cases {
+        let base = ["run", preset.as_str(), "--inprocess", "--out", utf8(&out)];
+        let output = gprl(&[&base[..], extra].concat());
+        assert_eq!(
+            output.status.code(),
+            Some(2),
+            "{extra:?}: {}",
+            stderr(&output)
+        );
+        let message = stderr(&output);
+        assert!(message.contains(expected), "{extra:?}: {message}");
+        assert_eq!(message.trim().lines().count(), 1, "one line: {message}");
+        assert!(!out.exists(), "{extra:?} wrote output before failing");
+    }
+    let output = gprl(&["run", "no-such-preset", "--inprocess"]);
+    assert_eq!(output.status.code(), Some(2));
+    let output = gprl(&["run", "--resume", utf8(dir.path()), "--inprocess"]);
+    assert_eq!(output.status.code(), Some(2), "{}", stderr(&output));
+}
