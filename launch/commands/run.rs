@@ -48,6 +48,9 @@ pub struct RunArgs {
     /// Consume episodes in schedule order, so that services reproduce `--inprocess`.
     #[arg(long)]
     pub deterministic: bool,
+    /// Microseconds a service polls for its next message before it sleeps on an event.
+    #[arg(long, default_value_t = 50, hide = true)]
+    pub spin_us: u64,
     /// Output directory (default: runs/PRESET-seedS-TIME).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -102,12 +105,15 @@ pub fn run(args: RunArgs) -> Result<()> {
         }
         _ => unreachable!("clap requires exactly one of PRESET and --resume"),
     };
-    if !args.inprocess {
+    let summary = if args.inprocess {
+        run_inprocess(config, &out, resume)?
+    } else if resume {
         return Err(bad_input(
-            "the multi-process launcher is not built yet: pass --inprocess to run in one process",
+            "--resume needs --inprocess: the services do not resume from checkpoints yet",
         ));
-    }
-    let summary = run_inprocess(config, &out, resume)?;
+    } else {
+        crate::supervisor_run::run_services(&config, &out, args.spin_us)?
+    };
     println!(
         "{}: {} episodes, {} steps, eval mean return {:.2}, eval mean steps {:.1} -> {}",
         summary.preset,
