@@ -5,6 +5,7 @@
 //! `validate`) and a [`Learner`] built by `new(config, env)`; then one variant and one arm
 //! in each `match` below.
 
+pub mod gp_reinforce;
 pub mod reinforce;
 pub mod tabular_q;
 
@@ -19,6 +20,7 @@ use crate::env::Environment;
 pub enum AlgorithmConfig {
     TabularQ(tabular_q::Config),
     Reinforce(reinforce::Config),
+    GpReinforce(gp_reinforce::Config),
 }
 
 /// Receives the concrete learner an [`AlgorithmConfig`] builds: the one place where the
@@ -35,13 +37,14 @@ fn unfit(error: ConfigError) -> LearnError {
 
 impl AlgorithmConfig {
     /// The names `gprl` accepts for `run.algorithm`.
-    pub const NAMES: &'static [&'static str] = &["tabular-q", "reinforce"];
+    pub const NAMES: &'static [&'static str] = &["tabular-q", "reinforce", "gp-reinforce"];
 
     /// Read the configuration of the algorithm called `name` from `table`.
     pub fn from_table<'de, D: Deserializer<'de>>(name: &str, table: D) -> Result<Self, D::Error> {
         match name {
             "tabular-q" => tabular_q::Config::deserialize(table).map(Self::TabularQ),
             "reinforce" => reinforce::Config::deserialize(table).map(Self::Reinforce),
+            "gp-reinforce" => gp_reinforce::Config::deserialize(table).map(Self::GpReinforce),
             _ => Err(serde::de::Error::custom(format!(
                 "unknown algorithm `{name}` (known: {})",
                 Self::NAMES.join(", ")
@@ -53,6 +56,7 @@ impl AlgorithmConfig {
         match self {
             Self::TabularQ(_) => "tabular-q",
             Self::Reinforce(_) => "reinforce",
+            Self::GpReinforce(_) => "gp-reinforce",
         }
     }
 
@@ -60,6 +64,7 @@ impl AlgorithmConfig {
         match self {
             Self::TabularQ(config) => config.validate(),
             Self::Reinforce(config) => config.validate(),
+            Self::GpReinforce(config) => config.validate(),
         }
     }
 
@@ -76,6 +81,10 @@ impl AlgorithmConfig {
             Self::Reinforce(config) => {
                 Ok(visitor.visit(reinforce::Reinforce::new(config.clone(), env).map_err(unfit)?))
             }
+            Self::GpReinforce(config) => {
+                Ok(visitor
+                    .visit(gp_reinforce::GpReinforce::new(config.clone(), env).map_err(unfit)?))
+            }
         }
     }
 }
@@ -86,6 +95,7 @@ impl Serialize for AlgorithmConfig {
         match self {
             Self::TabularQ(config) => config.serialize(serializer),
             Self::Reinforce(config) => config.serialize(serializer),
+            Self::GpReinforce(config) => config.serialize(serializer),
         }
     }
 }

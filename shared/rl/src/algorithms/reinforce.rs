@@ -99,7 +99,7 @@ impl Default for PolicyConfig {
             sigma_final: 3.0,
             sigma_decay_steps: 0,
             learn_sigma: false,
-            learning_rate: 1.0,
+            learning_rate: 3.0,
             normalise_steps: true,
             max_grad_norm: 0.0,
         }
