@@ -43,6 +43,13 @@ pub struct RunSettings {
     /// in-process one.
     #[serde(default)]
     pub deterministic: bool,
+    /// Checkpoint the learner every this many updates (0: only at the end of the run).
+    #[serde(default = "ten")]
+    pub checkpoint_every: u64,
+}
+
+fn ten() -> u64 {
+    10
 }
 
 fn one() -> u32 {
@@ -364,14 +371,15 @@ fn validate(config: &RunConfig) -> Result<()> {
     if config.evaluation.max_steps == Some(0) {
         return Err(bad_input("evaluation.max_steps: at least 1 step"));
     }
+    // The errors name their keys in full (`algorithm.discount: …`).
     config
         .env
         .validate()
-        .map_err(|err| bad_input(format!("env.{err}")))?;
+        .map_err(|err| bad_input(err.to_string()))?;
     config
         .algorithm
         .validate()
-        .map_err(|err| bad_input(format!("algorithm.{err}")))?;
+        .map_err(|err| bad_input(err.to_string()))?;
     Ok(())
 }
 

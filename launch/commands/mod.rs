@@ -1,6 +1,9 @@
 //! One module per subcommand.
 
 pub mod gp;
+pub mod learner;
 pub mod presets;
 pub mod replay;
 pub mod run;
+pub mod sim;
+pub mod worker;
