@@ -31,6 +31,8 @@ enum Command {
     Run(Box<commands::run::RunArgs>),
     /// List the presets.
     Presets,
+    /// Benchmarks (`gprl bench ipc`).
+    Bench(commands::bench::BenchArgs),
     /// The simulator service of one worker (started by `gprl run`).
     #[command(hide = true)]
     Sim(commands::sim::SimArgs),
@@ -52,6 +54,7 @@ fn main() {
         Command::Run(args) => commands::run::run(*args),
         Command::Presets => commands::presets::run(),
         Command::Gp(args) => commands::gp::run(args),
+        Command::Bench(args) => commands::bench::run(args),
         Command::Sim(args) => commands::sim::run(args),
         Command::Worker(args) => commands::worker::run(args),
         Command::Learner(args) => commands::learner::run(args),

@@ -79,7 +79,8 @@ impl Children {
         }
     }
 
-    /// Start `gprl <subcommand> <service args> <extra>` as a child named `role`.
+    /// Start `gprl <subcommand> <service args> <extra>` as a child named `role`
+    /// (`subcommand` may be several words, e.g. `bench helper`).
     pub fn spawn(
         &mut self,
         role: &str,
@@ -91,7 +92,7 @@ impl Children {
         let launcher = std::process::id() as libc::pid_t;
         let mut command = Command::new(exe);
         command
-            .arg(subcommand)
+            .args(subcommand.split_whitespace())
             .args(service.to_args())
             .args(extra)
             .process_group(0);
@@ -173,6 +174,13 @@ impl Children {
             service.exited = status.or(Some(ExitStatus::default()));
         }
         unclean
+    }
+}
+
+impl Children {
+    /// The process ids of the children, in the order they were started.
+    pub fn pids(&self) -> Vec<u32> {
+        self.services.iter().map(|s| s.child.id()).collect()
     }
 }
 

@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+pub mod bench;
 pub mod gp;
 pub mod learner;
 pub mod presets;

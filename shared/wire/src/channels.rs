@@ -28,6 +28,8 @@ use crate::run::ServiceNames;
 use crate::WireError;
 
 pub type Ipc = ipc::Service;
+/// A node of a run (see [`crate::run::node`]).
+pub type RunNode = Node<Ipc>;
 
 /// What the service limits are sized from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
