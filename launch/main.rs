@@ -8,6 +8,7 @@ mod commands;
 mod config;
 mod exit;
 mod output;
+mod plot;
 mod progress;
 mod supervisor;
 mod supervisor_run;
@@ -44,6 +45,8 @@ enum Command {
     Gp(commands::gp::GpArgs),
     /// Step an environment from a given state with given actions and print the trajectory.
     Replay(commands::replay::ReplayArgs),
+    /// Draw the value function a run learned (value.csv, value.png in the run directory).
+    ValueMap(commands::value_map::ValueMapArgs),
 }
 
 fn main() {
@@ -56,6 +59,7 @@ fn main() {
         Command::Worker(args) => commands::worker::run(args),
         Command::Learner(args) => commands::learner::run(args),
         Command::Replay(args) => commands::replay::run(args),
+        Command::ValueMap(args) => commands::value_map::run(args),
     };
     exit::exit_with(result)
 }

@@ -156,3 +156,40 @@ fn bad_configuration_exits_2_naming_the_key_before_anything_runs() {
     let output = gprl(&["run", "--resume", utf8(dir.path()), "--inprocess"]);
     assert_eq!(output.status.code(), Some(2), "{}", stderr(&output));
 }
+
+#[test]
+fn value_map_draws_the_learned_value_function_of_a_run() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let preset = write_preset(dir.path());
+    let out = dir.path().join("run");
+    let output = gprl(&["run", &preset, "--inprocess", "--out", utf8(&out)]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let output = gprl(&["value-map", utf8(&out), "--grid", "7"]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let csv = std::fs::read_to_string(out.join("value.csv")).expect("value.csv");
+    let values: Vec<f64> = csv
+        .lines()
+        .skip(1)
+        .map(|row| {
+            row.rsplit(',')
+                .next()
+                .expect("value column")
+                .parse()
+                .expect("a number")
+        })
+        .collect();
+    assert_eq!(values.len(), 49);
+    // Twelve episodes of −1 rewards have pushed some cells below the zero initial value.
+    assert!(values.iter().all(|v| v.is_finite()) && values.iter().any(|&v| v < 0.0));
+    assert!(std::fs::read(out.join("value.png"))
+        .expect("value.png")
+        .starts_with(b"\x89PNG"));
+
+    let output = gprl(&["value-map", utf8(dir.path())]);
+    assert_eq!(
+        output.status.code(),
+        Some(2),
+        "not a run directory: {}",
+        stderr(&output)
+    );
+}

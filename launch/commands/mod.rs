@@ -6,4 +6,5 @@ pub mod presets;
 pub mod replay;
 pub mod run;
 pub mod sim;
+pub mod value_map;
 pub mod worker;

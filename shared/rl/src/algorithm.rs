@@ -80,4 +80,10 @@ pub trait Learner: Serialize + DeserializeOwned {
 
     /// Every learned number, flattened: compared between runs that must learn the same.
     fn parameters(&self) -> Vec<f64>;
+
+    /// The learned value of a state, for algorithms that keep one (the greedy
+    /// `max_a Q(s, a)` of a Q-learner, a critic's `V(s)`): what `gprl value-map` draws.
+    fn state_value(&self, _state: &[f64]) -> Option<f64> {
+        None
+    }
 }

@@ -324,6 +324,10 @@ impl Learner for TabularQ {
     fn parameters(&self) -> Vec<f64> {
         self.table.values.clone()
     }
+
+    fn state_value(&self, state: &[f64]) -> Option<f64> {
+        Some(self.table.max_value(self.table.grid.cell(state)))
+    }
 }
 
 /// Acts ε-greedily on its copy of the table and updates that copy online.
