@@ -109,9 +109,7 @@ impl RunOutput {
     pub fn create(dir: &Path, config: &RunConfig) -> Result<Self> {
         fs::create_dir_all(dir)
             .with_context(|| format!("create output directory {}", dir.display()))?;
-        let config_path = dir.join("config.toml");
-        fs::write(&config_path, config.to_toml()?)
-            .with_context(|| format!("write {}", config_path.display()))?;
+        write_file(&dir.join("config.toml"), config.to_toml()?)?;
         let metrics_path = dir.join("metrics.csv");
         let file = File::create(&metrics_path)
             .with_context(|| format!("create {}", metrics_path.display()))?;
@@ -134,9 +132,7 @@ impl RunOutput {
         updates: u64,
         earlier_wall_s: f64,
     ) -> Result<Self> {
-        let config_path = dir.join("config.toml");
-        fs::write(&config_path, config.to_toml()?)
-            .with_context(|| format!("write {}", config_path.display()))?;
+        write_file(&dir.join("config.toml"), config.to_toml()?)?;
         let metrics_path = dir.join("metrics.csv");
         let old = fs::read_to_string(&metrics_path)
             .with_context(|| format!("read {}", metrics_path.display()))?;
@@ -155,8 +151,7 @@ impl RunOutput {
             kept.push_str(row);
         }
         kept.push('\n');
-        fs::write(&metrics_path, kept)
-            .with_context(|| format!("rewrite {}", metrics_path.display()))?;
+        write_file(&metrics_path, kept)?;
         let file = OpenOptions::new()
             .append(true)
             .open(&metrics_path)
@@ -202,12 +197,17 @@ impl RunOutput {
     /// Write `summary.json` and `parameters.json`.
     pub fn finish(mut self, summary: &Summary, parameters: &[f64]) -> Result<()> {
         self.metrics.flush().context("write metrics.csv")?;
-        let summary_path = self.dir.join("summary.json");
-        fs::write(&summary_path, serde_json::to_string_pretty(summary)? + "\n")
-            .with_context(|| format!("write {}", summary_path.display()))?;
-        let parameters_path = self.dir.join("parameters.json");
-        fs::write(&parameters_path, serde_json::to_string(parameters)? + "\n")
-            .with_context(|| format!("write {}", parameters_path.display()))?;
-        Ok(())
+        write_file(
+            &self.dir.join("summary.json"),
+            serde_json::to_string_pretty(summary)? + "\n",
+        )?;
+        write_file(
+            &self.dir.join("parameters.json"),
+            serde_json::to_string(parameters)? + "\n",
+        )
     }
+}
+
+fn write_file(path: &Path, contents: String) -> Result<()> {
+    fs::write(path, contents).with_context(|| format!("write {}", path.display()))
 }
