@@ -242,29 +242,36 @@ fn assert_same_parameters(multi: &[f64], single: &[f64]) {
     }
 }
 
+/// The environment and the run length each algorithm is checked on.
+fn determinism_case(algorithm: &str) -> (&'static str, &'static str) {
+    match algorithm {
+        "tabular-q" => ("mountain-car", "--episodes=24"),
+        "gp-q" => ("mountain-car", "--episodes=6"),
+        "reinforce" | "gp-reinforce" => ("pole", "--steps=6"),
+        other => panic!("add a determinism case for the new algorithm `{other}`"),
+    }
+}
+
 #[test]
 fn deterministic_services_learn_what_the_inprocess_loop_learns() {
     let scratch = Scratch::new("determinism");
-    for (name, text, layout) in [
-        ("pole", POLE, ["--workers", "3", "--steps", "12"]),
-        (
-            "mountain-car",
-            MOUNTAIN_CAR,
-            ["--workers", "2", "--episodes", "24"],
-        ),
-    ] {
-        let preset = scratch.preset(name, text);
-        let single = scratch.path(&format!("{name}-inprocess"));
+    // Every registered algorithm: a new one joins this check automatically.
+    for &algorithm in gprl_rl::algorithms::AlgorithmConfig::NAMES {
+        let (env, length) = determinism_case(algorithm);
+        let text = format!(
+            "[run]\nenv = \"{env}\"\nalgorithm = \"{algorithm}\"\nseed = 4\nsteps = 1\n\
+             [evaluation]\nepisodes = 1\n"
+        );
+        let preset = scratch.preset(algorithm, &text);
+        let layout = ["--workers", "3", length];
+        let single = scratch.path(&format!("{algorithm}-inprocess"));
         run_ok(&preset, &single, &[&layout[..], &["--inprocess"]].concat());
         // Several environments per simulator change which process runs an episode, not
         // what the episode is.
-        for envs in ["1", "3"] {
-            let multi = scratch.path(&format!("{name}-services-{envs}"));
-            run_ok(
-                &preset,
-                &multi,
-                &[&layout[..], &["--deterministic", "--envs-per-worker", envs]].concat(),
-            );
+        for envs in ["1", "2"] {
+            let multi = scratch.path(&format!("{algorithm}-services-{envs}"));
+            let flags = ["--deterministic", "--envs-per-worker", envs];
+            run_ok(&preset, &multi, &[&layout[..], &flags].concat());
             assert_same_parameters(&parameters(&multi), &parameters(&single));
         }
     }
