@@ -152,16 +152,15 @@ fn ipc(args: &IpcArgs) -> Result<()> {
         episode.p99 / wake.p99
     );
 
-    println!("\n## Idle services: CPU over 2 s\n");
-    let (sim_cpu, worker_cpu) = idle_cpu(args, &preset)?;
-    println!(
-        "| simulator without requests | {:.2}% of a core |",
-        sim_cpu * 100.0
-    );
-    println!(
-        "| worker waiting for its first policy | {:.2}% of a core |",
-        worker_cpu * 100.0
-    );
+    println!("\n## Idle services: CPU over 2 s (/proc ticks: resolution 0.5%)\n");
+    let [sim_cpu, worker_cpu, learner_cpu] = idle_cpu(args, &preset)?;
+    for (what, cpu) in [
+        ("simulator without requests", sim_cpu),
+        ("worker waiting for its first policy", worker_cpu),
+        ("learner without episodes", learner_cpu),
+    ] {
+        println!("| {what} | {:.2}% of a core |", cpu * 100.0);
+    }
 
     let step = std::mem::size_of::<Step>();
     println!("\n## Bytes copied per episode, worker -> learner (200 steps, state dim 2)\n");
@@ -399,11 +398,32 @@ fn latency(args: &IpcArgs, preset: &str, bare: bool) -> Result<Percentiles> {
     Ok(percentiles(micros))
 }
 
-/// CPU fraction of a simulator without requests and a worker without a policy, over 2 s.
-fn idle_cpu(args: &IpcArgs, preset: &str) -> Result<(f64, f64)> {
+/// CPU fraction, over 2 s, of a simulator without requests, a worker without a policy,
+/// and then a learner without episodes (started after the worker measurement).
+fn idle_cpu(args: &IpcArgs, preset: &str) -> Result<[f64; 3]> {
+    let [sim, worker] = idle_cpu_of(
+        args,
+        preset,
+        &[("sim", "--worker", "0"), ("worker", "--worker", "0")],
+    )?;
+    let out = args
+        .scratch
+        .join("idle-learner")
+        .to_string_lossy()
+        .into_owned();
+    let [learner] = idle_cpu_of(args, preset, &[("learner", "--out", out.as_str())])?;
+    Ok([sim, worker, learner])
+}
+
+fn idle_cpu_of<const N: usize>(
+    args: &IpcArgs,
+    preset: &str,
+    services: &[(&str, &str, &str); N],
+) -> Result<[f64; N]> {
     let (mut bench, _) = Bench::new(args, preset, 1)?;
-    bench.spawn("sim", &["--worker".into(), "0".into()])?;
-    bench.spawn("worker", &["--worker".into(), "0".into()])?;
+    for (subcommand, flag, value) in services {
+        bench.spawn(subcommand, &[(*flag).into(), (*value).into()])?;
+    }
     std::thread::sleep(Duration::from_millis(500));
     let pids = bench.children.pids();
     let before: Vec<f64> = pids
@@ -416,8 +436,9 @@ fn idle_cpu(args: &IpcArgs, preset: &str) -> Result<(f64, f64)> {
         .iter()
         .map(|&p| cpu_seconds(p))
         .collect::<Result<_>>()?;
-    let fraction = |i: usize| (after[i] - before[i]) / window.as_secs_f64();
-    Ok((fraction(0), fraction(1)))
+    Ok(std::array::from_fn(|i| {
+        (after[i] - before[i]) / window.as_secs_f64()
+    }))
 }
 
 /// User + system CPU seconds of a process, from /proc.
