@@ -86,7 +86,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
 }
 
 /// The bench's own mountain-car run: tabular Q, evaluation kept tiny.
-const PRESET: &str = "[run]\nenv = \"mountain-car\"\nalgorithm = \"tabular-q\"\nseed = 1\n\
+const PRESET: &str =
+    "[run]\nenv = \"mountain-car\"\nalgorithm = \"tabular-q\"\nseed = 1\ncheckpoint_every = 0\n\
                       episodes = 1\n[evaluation]\nepisodes = 1\n";
 /// Mountain car's episodes last 200 steps while the table is still untrained.
 const EPISODE_STEPS: u64 = 200;
@@ -103,15 +104,24 @@ fn ipc(args: &IpcArgs) -> Result<()> {
     );
 
     println!("## Pipeline: env-steps/s, sim -> worker -> learner (tabular Q, mountain car)\n");
-    println!("| W | K | services | in-process | ratio |");
-    println!("|---|---|---|---|---|");
+    println!(
+        "Wall: env-steps per second, first to last metrics row. CPU: env-steps per CPU-second"
+    );
+    println!("summed over all processes of the run (robust to other load on the machine).\n");
+    println!("| W | K | services wall | in-process wall | ratio | services CPU | in-process CPU | ratio |");
+    println!("|---|---|---|---|---|---|---|---|");
     for &workers in &args.workers {
         let single = pipeline(args, &preset, workers, 1, true)?;
         for &envs in &args.envs {
             let multi = pipeline(args, &preset, workers, envs, false)?;
             println!(
-                "| {workers} | {envs} | {multi:.0} | {single:.0} | {:.2} |",
-                multi / single
+                "| {workers} | {envs} | {:.0} | {:.0} | {:.2} | {:.0} | {:.0} | {:.2} |",
+                multi.wall,
+                single.wall,
+                multi.wall / single.wall,
+                multi.cpu,
+                single.cpu,
+                multi.cpu / single.cpu
             );
         }
     }
@@ -182,8 +192,23 @@ fn cores() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
-/// Steady-state env-steps/s of one run, between its first and last metrics rows.
-fn pipeline(args: &IpcArgs, preset: &str, workers: u32, envs: u32, inprocess: bool) -> Result<f64> {
+/// One pipeline measurement.
+struct Throughput {
+    /// Env-steps per second of wall-clock time, first to last metrics row.
+    wall: f64,
+    /// Env-steps per CPU-second summed over every process of the run (this one and its
+    /// reaped children): what the work costs, whatever else the machine is doing.
+    cpu: f64,
+}
+
+/// Throughput of one run of `workers` × `envs`, as services or in this process.
+fn pipeline(
+    args: &IpcArgs,
+    preset: &str,
+    workers: u32,
+    envs: u32,
+    inprocess: bool,
+) -> Result<Throughput> {
     // Enough episodes that every environment runs several of them.
     let episodes = (args.steps / EPISODE_STEPS).max(4 * u64::from(workers * envs));
     let overrides = Overrides {
@@ -197,12 +222,29 @@ fn pipeline(args: &IpcArgs, preset: &str, workers: u32, envs: u32, inprocess: bo
         "w{workers}-k{envs}-{}",
         if inprocess { "in" } else { "ipc" }
     ));
-    if inprocess {
-        crate::commands::run::run_inprocess(config, &out, false)?;
+    let cpu_before = cpu_of_self_and_children();
+    let summary = if inprocess {
+        crate::commands::run::run_inprocess(config, &out, false)?
     } else {
-        crate::supervisor_run::run_services(&config, &out, args.spin_us)?;
-    }
-    steady_rate(&out.join("metrics.csv"))
+        crate::supervisor_run::run_services(&config, &out, args.spin_us)?
+    };
+    let cpu = cpu_of_self_and_children() - cpu_before;
+    Ok(Throughput {
+        wall: steady_rate(&out.join("metrics.csv"))?,
+        cpu: summary.env_steps as f64 / cpu,
+    })
+}
+
+/// CPU seconds (user + system) of this process and of its reaped children.
+fn cpu_of_self_and_children() -> f64 {
+    let seconds = |who| {
+        // SAFETY: getrusage writes into the struct we own.
+        let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+        unsafe { libc::getrusage(who, &mut usage) };
+        let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+        tv(usage.ru_utime) + tv(usage.ru_stime)
+    };
+    seconds(libc::RUSAGE_SELF) + seconds(libc::RUSAGE_CHILDREN)
 }
 
 /// (env_steps, wall_s) of the first and the last row: the rate in between.
