@@ -26,6 +26,7 @@ pub mod kernel;
 mod lbfgs;
 mod online;
 mod refit;
+mod simd;
 mod sparsify;
 mod state;
 mod sym;
@@ -36,6 +37,6 @@ pub use hyper::{
 };
 pub use kernel::{ActionKernel, Kernel, Matern52, SquaredExp, StateAction};
 pub use online::{
-    OnlineGp, Prediction, Sparsity, Stats, DEFAULT_PRUNE_FRACTION, DEFAULT_REFACTOR_EVERY,
-    VARIANCE_FLOOR,
+    OnlineGp, Prediction, Sparsity, Stats, DEFAULT_PRUNE_FRACTION,
+    DEFAULT_REFACTOR_EVERY_PER_BASIS, VARIANCE_FLOOR,
 };

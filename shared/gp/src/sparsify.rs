@@ -168,7 +168,7 @@ impl<K: Kernel> OnlineGp<K> {
 mod tests {
     use crate::kernel::{Kernel, SquaredExp};
     use crate::online::{OnlineGp, Scratch, Sparsity};
-    use crate::sym::dot;
+    use crate::simd::dot;
 
     fn trained(n: usize) -> OnlineGp {
         let kernel = SquaredExp::new(vec![0.7, 0.9], 1.3).unwrap();

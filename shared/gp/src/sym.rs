@@ -9,6 +9,8 @@
 //! O(m), and every inner loop runs over a contiguous column with independent
 //! accumulators, so the compiler vectorises it.
 
+use crate::simd::{axpy_dot, dispatch, dot_inline, MulAdd};
+
 /// A symmetric n×n matrix; element (i, j) with i ≥ j lives at `data[i + j * cap]`.
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct SymMatrix {
@@ -123,49 +125,24 @@ impl SymMatrix {
 
     /// y = A x (x and y of length n).
     pub fn mul_vec(&self, x: &[f64], y: &mut [f64]) {
-        let n = self.n;
-        let (x, y) = (&x[..n], &mut y[..n]);
-        y.fill(0.0);
-        for j in 0..n {
-            let col = self.lower_col(j);
-            let xj = x[j];
-            // Below the diagonal the column serves twice: as column j (y[i] += a·xⱼ)
-            // and, by symmetry, as row j (y[j] += a·xᵢ).
-            let below = axpy_dot(&col[1..], xj, &mut y[j + 1..], &x[j + 1..]);
-            y[j] += col[0] * xj + below;
-        }
+        mul_vec(self.n, self.cap, &self.data, x, y)
     }
 
     /// xᵀ A x.
     pub fn quad_form(&self, x: &[f64]) -> f64 {
-        let n = self.n;
-        let x = &x[..n];
-        let mut sum = 0.0;
-        for j in 0..n {
-            let col = self.lower_col(j);
-            sum += x[j] * (col[0] * x[j] + 2.0 * dot(&col[1..], &x[j + 1..]));
-        }
-        sum
+        quad_form(self.n, self.cap, &self.data, x)
     }
 
-    /// A ← A + Σₜ coefₜ vₜ vₜᵀ in one pass over the lower triangle (K ≤ 3 in practice).
+    /// A ← A + Σₜ coefₜ vₜ vₜᵀ in one pass over the lower triangle (1 to 3 terms).
     pub fn add_outer<const K: usize>(&mut self, coef: [f64; K], vecs: [&[f64]; K]) {
-        let (n, cap) = (self.n, self.cap);
+        const { assert!(K >= 1 && K <= 3, "add_outer takes 1 to 3 terms") };
         for v in &vecs {
-            assert!(v.len() >= n, "rank-k update vector shorter than the matrix");
+            assert!(
+                v.len() >= self.n,
+                "rank-k update vector shorter than the matrix"
+            );
         }
-        for j in 0..n {
-            let scaled: [f64; K] = std::array::from_fn(|t| coef[t] * vecs[t][j]);
-            let tails: [&[f64]; K] = std::array::from_fn(|t| &vecs[t][j..n]);
-            let col = &mut self.data[j + j * cap..n + j * cap];
-            for (i, a) in col.iter_mut().enumerate() {
-                let mut acc = *a;
-                for t in 0..K {
-                    acc += scaled[t] * tails[t][i];
-                }
-                *a = acc;
-            }
-        }
+        add_outer(self.n, self.cap, &mut self.data, &coef, &vecs)
     }
 
     /// The lower triangle packed column by column (n(n+1)/2 values).
@@ -209,49 +186,92 @@ impl SymMatrix {
     }
 }
 
-/// a·b with four independent accumulators (vectorisable without re-association).
-#[inline]
-pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
-    let mut acc = [0.0; 4];
-    let (a4, ar) = a.split_at(n - n % 4);
-    let (b4, br) = b.split_at(n - n % 4);
-    for (ca, cb) in a4.chunks_exact(4).zip(b4.chunks_exact(4)) {
-        for t in 0..4 {
-            acc[t] += ca[t] * cb[t];
-        }
-    }
-    let mut tail = 0.0;
-    for (x, y) in ar.iter().zip(br) {
-        tail += x * y;
-    }
-    (acc[0] + acc[2]) + (acc[1] + acc[3]) + tail
+dispatch! {
+    fn mul_vec(n: usize, cap: usize, data: &[f64], x: &[f64], y: &mut [f64]) -> () = mul_vec_body
 }
 
-/// y ← y + s·a, returning a·x, in one pass (four accumulators for the dot product).
-#[inline]
-fn axpy_dot(a: &[f64], s: f64, y: &mut [f64], x: &[f64]) -> f64 {
-    let n = a.len();
-    let (y, x) = (&mut y[..n], &x[..n]);
-    let split = n - n % 4;
-    let mut acc = [0.0; 4];
-    for ((ca, cy), cx) in a[..split]
-        .chunks_exact(4)
-        .zip(y[..split].chunks_exact_mut(4))
-        .zip(x[..split].chunks_exact(4))
-    {
-        for t in 0..4 {
-            cy[t] += s * ca[t];
-            acc[t] += ca[t] * cx[t];
+#[inline(always)]
+fn mul_vec_body<F: MulAdd>(n: usize, cap: usize, data: &[f64], x: &[f64], y: &mut [f64]) {
+    let (x, y) = (&x[..n], &mut y[..n]);
+    y.fill(0.0);
+    for j in 0..n {
+        let col = &data[j + j * cap..n + j * cap];
+        let xj = x[j];
+        // Below the diagonal the column serves twice: as column j (y[i] += a·xⱼ)
+        // and, by symmetry, as row j (y[j] += a·xᵢ).
+        let below = axpy_dot::<F>(&col[1..], xj, &mut y[j + 1..], &x[j + 1..]);
+        y[j] += F::mul_add(col[0], xj, below);
+    }
+}
+
+dispatch! {
+    fn quad_form(n: usize, cap: usize, data: &[f64], x: &[f64]) -> f64 = quad_form_body
+}
+
+/// xᵀAx = Σⱼ Aⱼⱼxⱼ² + 2 xᵀw with w = (strict lower triangle)·x, built column by column
+/// as streaming multiply-adds: no per-column reduction, so no dependency chains.
+#[inline(always)]
+fn quad_form_body<F: MulAdd>(n: usize, cap: usize, data: &[f64], x: &[f64]) -> f64 {
+    let x = &x[..n];
+    let mut w = [0.0; 512];
+    let mut heap;
+    let w: &mut [f64] = if n <= w.len() {
+        &mut w[..n]
+    } else {
+        heap = vec![0.0; n];
+        &mut heap
+    };
+    let mut diagonal = 0.0;
+    for j in 0..n {
+        let col = &data[j + j * cap..n + j * cap];
+        let xj = x[j];
+        diagonal = F::mul_add(col[0] * xj, xj, diagonal);
+        for (wi, a) in w[j + 1..].iter_mut().zip(&col[1..]) {
+            *wi = F::mul_add(xj, *a, *wi);
         }
     }
-    let mut tail = 0.0;
-    for i in split..n {
-        y[i] += s * a[i];
-        tail += a[i] * x[i];
+    F::mul_add(2.0, dot_inline::<F>(w, x), diagonal)
+}
+
+dispatch! {
+    fn add_outer(n: usize, cap: usize, data: &mut [f64], coef: &[f64], vecs: &[&[f64]]) -> () = add_outer_body
+}
+
+#[inline(always)]
+fn add_outer_body<F: MulAdd>(
+    n: usize,
+    cap: usize,
+    data: &mut [f64],
+    coef: &[f64],
+    vecs: &[&[f64]],
+) {
+    // One explicit zip per rank, so every inner loop is bounds-check free and vectorises.
+    for j in 0..n {
+        let col = &mut data[j + j * cap..n + j * cap];
+        match (coef, vecs) {
+            ([c0], [v0]) => {
+                let s0 = c0 * v0[j];
+                for (a, x0) in col.iter_mut().zip(&v0[j..n]) {
+                    *a = F::mul_add(s0, *x0, *a);
+                }
+            }
+            ([c0, c1], [v0, v1]) => {
+                let (s0, s1) = (c0 * v0[j], c1 * v1[j]);
+                for ((a, x0), x1) in col.iter_mut().zip(&v0[j..n]).zip(&v1[j..n]) {
+                    *a = F::mul_add(s1, *x1, F::mul_add(s0, *x0, *a));
+                }
+            }
+            ([c0, c1, c2], [v0, v1, v2]) => {
+                let (s0, s1, s2) = (c0 * v0[j], c1 * v1[j], c2 * v2[j]);
+                for (((a, x0), x1), x2) in
+                    col.iter_mut().zip(&v0[j..n]).zip(&v1[j..n]).zip(&v2[j..n])
+                {
+                    *a = F::mul_add(s2, *x2, F::mul_add(s1, *x1, F::mul_add(s0, *x0, *a)));
+                }
+            }
+            _ => unreachable!("add_outer takes 1 to 3 terms"),
+        }
     }
-    (acc[0] + acc[2]) + (acc[1] + acc[3]) + tail
 }
 
 #[cfg(test)]

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use super::ard::Ard;
 use super::Kernel;
+use crate::simd::{dispatch, exp_nonpositive, MulAdd};
 use crate::GpError;
 
 /// Squared exponential (RBF) kernel with one lengthscale per input coordinate.
@@ -52,14 +53,13 @@ impl Kernel for SquaredExp {
     }
 
     fn eval_rows(&self, rows: &[f64], x: &[f64], out: &mut [f64]) {
-        let dim = self.dim();
-        for (row, value) in rows.chunks_exact(dim).zip(out.iter_mut()) {
-            *value = self.ard.scaled_sq_dist(row, x);
-        }
-        // Exponentials in a separate loop: the distance loop stays free of calls.
-        for value in out.iter_mut() {
-            *value = self.ard.signal_var * (-0.5 * *value).exp();
-        }
+        se_rows(
+            &self.ard.inv_lengthscales,
+            self.ard.signal_var,
+            rows,
+            x,
+            out,
+        );
     }
 
     fn log_params(&self) -> Vec<f64> {
@@ -85,5 +85,27 @@ impl Kernel for SquaredExp {
             *g *= k;
         }
         grad[dim] = k;
+    }
+}
+
+dispatch! {
+    /// σ_f² exp(−½ Σ ((rowᵢ − xᵢ)/ℓᵢ)²) for every row.
+    fn se_rows(inv: &[f64], signal_var: f64, rows: &[f64], x: &[f64], out: &mut [f64]) -> () = se_rows_body
+}
+
+#[inline(always)]
+fn se_rows_body<F: MulAdd>(inv: &[f64], signal_var: f64, rows: &[f64], x: &[f64], out: &mut [f64]) {
+    let d = inv.len();
+    for (row, value) in rows.chunks_exact(d).zip(out.iter_mut()) {
+        let mut sum = 0.0;
+        for t in 0..d {
+            let z = (row[t] - x[t]) * inv[t];
+            sum = F::mul_add(z, z, sum);
+        }
+        *value = sum;
+    }
+    // Exponentials in a separate, call-free loop over contiguous values: it vectorises.
+    for value in out.iter_mut() {
+        *value = signal_var * exp_nonpositive::<F>(-0.5 * *value);
     }
 }

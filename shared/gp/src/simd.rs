@@ -1,0 +1,189 @@
+//! The hot inner loops, compiled twice: once for the baseline x86-64 target and once
+//! with AVX2 + FMA, chosen at run time. Each loop body is written once, generic over
+//! how a multiply-add is done ([`Fused`] on FMA hardware, [`Separate`] elsewhere), and
+//! inlined into both versions, so the compiler vectorises it for the wider registers.
+//! On this machine the AVX2 versions are what makes an update at m = 200 fit its
+//! budget; results differ from the baseline only in rounding.
+//!
+//! Also here: `exp` for non-positive arguments in plain arithmetic (Cody–Waite range
+//! reduction and a degree-13 Taylor polynomial, ≤ 2 ulp), because libm's `exp` is a
+//! call per element and blocks vectorising the kernel-vector loop.
+
+/// How a loop body computes a·b + c.
+pub(crate) trait MulAdd {
+    fn mul_add(a: f64, b: f64, c: f64) -> f64;
+}
+
+/// One rounding, one instruction (requires the `fma` target feature to be fast).
+pub(crate) struct Fused;
+/// Two roundings; what the baseline target can do.
+pub(crate) struct Separate;
+
+impl MulAdd for Fused {
+    #[inline(always)]
+    fn mul_add(a: f64, b: f64, c: f64) -> f64 {
+        a.mul_add(b, c)
+    }
+}
+
+impl MulAdd for Separate {
+    #[inline(always)]
+    fn mul_add(a: f64, b: f64, c: f64) -> f64 {
+        a * b + c
+    }
+}
+
+/// Whether the AVX2 + FMA versions can run (the check is cached by std).
+#[inline]
+pub(crate) fn has_avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Define `$name(args) -> ret` that runs `$body::<Fused>` compiled with AVX2 + FMA when
+/// the CPU has them and `$body::<Separate>` otherwise.
+macro_rules! dispatch {
+    ($(#[$doc:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),*) -> $ret:ty = $body:ident) => {
+        $(#[$doc])*
+        #[inline]
+        $vis fn $name($($arg: $ty),*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn wide($($arg: $ty),*) -> $ret {
+                    $body::<$crate::simd::Fused>($($arg),*)
+                }
+                if $crate::simd::has_avx2_fma() {
+                    // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+                    return unsafe { wide($($arg),*) };
+                }
+            }
+            $body::<$crate::simd::Separate>($($arg),*)
+        }
+    };
+}
+pub(crate) use dispatch;
+
+/// e^x for x ≤ 0 (arguments below −708 give e^−708 ≈ 3e−308 instead of a subnormal).
+#[inline(always)]
+pub(crate) fn exp_nonpositive<F: MulAdd>(x: f64) -> f64 {
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    // ln 2 split so that k·LN2_HI is exact for |k| < 2¹¹ (the fdlibm constants).
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
+    // 1.5·2⁵², added to round to the nearest integer in the low mantissa bits.
+    const SHIFTER: f64 = 6_755_399_441_055_744.0;
+    let x = x.clamp(-708.0, 0.0);
+    let t = F::mul_add(x, LOG2E, SHIFTER);
+    let k = t - SHIFTER;
+    let r = F::mul_add(-k, LN2_LO, F::mul_add(-k, LN2_HI, x));
+    // e^r on |r| ≤ ln2/2 by Taylor's series to degree 13 (truncation < 4e−18).
+    let mut p = 1.0 / 6_227_020_800.0;
+    for c in [
+        1.0 / 479_001_600.0,
+        1.0 / 39_916_800.0,
+        1.0 / 3_628_800.0,
+        1.0 / 362_880.0,
+        1.0 / 40_320.0,
+        1.0 / 5_040.0,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = F::mul_add(p, r, c);
+    }
+    // 2^k: k sits in the low bits of t; add the exponent bias and shift into place.
+    let two_k = f64::from_bits(t.to_bits().wrapping_add(1023) << 52);
+    p * two_k
+}
+
+#[inline(always)]
+fn dot_body<F: MulAdd>(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let split = n - n % 8;
+    let mut acc = [0.0; 8];
+    for (ca, cb) in a[..split].chunks_exact(8).zip(b[..split].chunks_exact(8)) {
+        for t in 0..8 {
+            acc[t] = F::mul_add(ca[t], cb[t], acc[t]);
+        }
+    }
+    // The remainder goes to separate accumulators too: no dependency chain.
+    for ((x, y), acc) in a[split..].iter().zip(&b[split..]).zip(acc.iter_mut()) {
+        *acc = F::mul_add(*x, *y, *acc);
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+}
+
+dispatch! {
+    /// a·b with eight independent accumulators.
+    pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 = dot_body
+}
+
+/// y ← y + s·a, returning a·x, in one pass.
+#[inline(always)]
+pub(crate) fn axpy_dot<F: MulAdd>(a: &[f64], s: f64, y: &mut [f64], x: &[f64]) -> f64 {
+    let n = a.len();
+    let (y, x) = (&mut y[..n], &x[..n]);
+    let split = n - n % 8;
+    let mut acc = [0.0; 8];
+    for ((ca, cy), cx) in a[..split]
+        .chunks_exact(8)
+        .zip(y[..split].chunks_exact_mut(8))
+        .zip(x[..split].chunks_exact(8))
+    {
+        for t in 0..8 {
+            cy[t] = F::mul_add(s, ca[t], cy[t]);
+            acc[t] = F::mul_add(ca[t], cx[t], acc[t]);
+        }
+    }
+    for (i, acc) in (split..n).zip(acc.iter_mut()) {
+        y[i] = F::mul_add(s, a[i], y[i]);
+        *acc = F::mul_add(a[i], x[i], *acc);
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+}
+
+/// Body of [`dot`] for use inside other dispatched loops.
+#[inline(always)]
+pub(crate) fn dot_inline<F: MulAdd>(a: &[f64], b: &[f64]) -> f64 {
+    dot_body::<F>(a, b)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_is_accurate_to_two_ulp_on_both_paths() {
+        let mut worst: f64 = 0.0;
+        for i in 0..200_000 {
+            let x = -(i as f64) * 3.5e-3 - 1e-9 * (i % 7) as f64;
+            let want = x.exp();
+            for got in [exp_nonpositive::<Separate>(x), exp_nonpositive::<Fused>(x)] {
+                worst = worst.max(((got - want) / want).abs());
+            }
+        }
+        assert!(worst < 4.5e-16, "worst relative error {worst:e}");
+        assert_eq!(exp_nonpositive::<Separate>(0.0), 1.0);
+        assert!(exp_nonpositive::<Separate>(-1e6) < 1e-300);
+    }
+
+    #[test]
+    fn dot_matches_a_plain_sum() {
+        let a: Vec<f64> = (0..37).map(|i| (i as f64 * 0.3).sin()).collect();
+        let b: Vec<f64> = (0..37).map(|i| (i as f64 * 0.7).cos()).collect();
+        let want: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+        assert!((dot(&a, &b) - want).abs() < 1e-13);
+    }
+}
