@@ -8,7 +8,10 @@ mod commands;
 mod config;
 mod exit;
 mod output;
+mod plot;
 mod progress;
+mod supervisor;
+mod supervisor_run;
 
 use clap::{Parser, Subcommand};
 
@@ -26,19 +29,37 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Train: a preset, its overrides, in one process or as services.
-    Run(commands::run::RunArgs),
+    Run(Box<commands::run::RunArgs>),
     /// List the presets.
     Presets,
+    /// The simulator service of one worker (started by `gprl run`).
+    #[command(hide = true)]
+    Sim(commands::sim::SimArgs),
+    /// The rollout worker service (started by `gprl run`).
+    #[command(hide = true)]
+    Worker(commands::worker::WorkerArgs),
+    /// The learner service (started by `gprl run`).
+    #[command(hide = true)]
+    Learner(commands::learner::LearnerArgs),
     /// Fit the online GP to a CSV file and print `mean,var` for every test row.
     Gp(commands::gp::GpArgs),
+    /// Step an environment from a given state with given actions and print the trajectory.
+    Replay(commands::replay::ReplayArgs),
+    /// Draw the value function a run learned (value.csv, value.png in the run directory).
+    ValueMap(commands::value_map::ValueMapArgs),
 }
 
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Run(args) => commands::run::run(args),
+        Command::Run(args) => commands::run::run(*args),
         Command::Presets => commands::presets::run(),
         Command::Gp(args) => commands::gp::run(args),
+        Command::Sim(args) => commands::sim::run(args),
+        Command::Worker(args) => commands::worker::run(args),
+        Command::Learner(args) => commands::learner::run(args),
+        Command::Replay(args) => commands::replay::run(args),
+        Command::ValueMap(args) => commands::value_map::run(args),
     };
     exit::exit_with(result)
 }
