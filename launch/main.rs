@@ -44,6 +44,8 @@ enum Command {
     Gp(commands::gp::GpArgs),
     /// Step an environment from a given state with given actions and print the trajectory.
     Replay(commands::replay::ReplayArgs),
+    /// The value function of a fixed PD controller on `pole` by DP and by GP (Fig. 1).
+    EvaluatePd(commands::evaluate_pd::EvaluatePdArgs),
 }
 
 fn main() {
@@ -56,6 +58,7 @@ fn main() {
         Command::Worker(args) => commands::worker::run(args),
         Command::Learner(args) => commands::learner::run(args),
         Command::Replay(args) => commands::replay::run(args),
+        Command::EvaluatePd(args) => commands::evaluate_pd::run(args),
     };
     exit::exit_with(result)
 }

@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+pub mod evaluate_pd;
 pub mod gp;
 pub mod learner;
 pub mod presets;

@@ -6,6 +6,7 @@
 //! in each `match` below.
 
 pub mod gp_reinforce;
+pub mod pd_value;
 pub mod reinforce;
 pub mod tabular_q;
 

@@ -1,0 +1,190 @@
+//! `gprl evaluate-pd`: the value function of a fixed PD controller on `pole` (the paper's
+//! Fig. 1), by fixed-resolution dynamic programming and by GP regression on Monte-Carlo
+//! returns, written as CSV grids (`theta,omega,value`) and PNG heat maps, with the RMSE
+//! between the two after scaling each to unit range.
+//!
+//! The pole runs over the whole circle without the failure rule (the figure shows
+//! θ ∈ [0, 2π]); the other pole constants are the defaults of DESIGN.md §5.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use gprl_rl::algorithms::pd_value::{
+    dp_values, gp_values, unit_rmse, GpSettings, Grid, PdController,
+};
+use gprl_rl::envs::pole::{Config as PoleConfig, Pole};
+use plotters::prelude::*;
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+
+use crate::exit::bad_input;
+
+#[derive(Args)]
+pub struct EvaluatePdArgs {
+    /// Grid points along θ and along ω (the DP's resolution and the output grid).
+    #[arg(long, default_value_t = 101)]
+    grid: usize,
+    /// Output directory for dp.csv, gp.csv, dp.png, gp.png and summary.json.
+    #[arg(long, default_value = "runs/evaluate-pd")]
+    out: PathBuf,
+    /// Proportional gain: u = −kp·θ − kd·ω, θ wrapped to [−π, π).
+    #[arg(long, default_value_t = 15.0, allow_hyphen_values = true)]
+    kp: f64,
+    /// Derivative gain.
+    #[arg(long, default_value_t = 4.0, allow_hyphen_values = true)]
+    kd: f64,
+    /// The grid covers ω ∈ [−omega_max, omega_max] (rad/s).
+    #[arg(long, default_value_t = 8.0)]
+    omega_max: f64,
+    /// Discount γ.
+    #[arg(long, default_value_t = 0.98)]
+    discount: f64,
+    /// Monte-Carlo start states for the GP.
+    #[arg(long, default_value_t = 800)]
+    samples: usize,
+    /// Seed of the sampled start states and of the fit's subsample.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+pub fn run(args: EvaluatePdArgs) -> Result<()> {
+    if !(3..=1000).contains(&args.grid) {
+        return Err(bad_input(format!(
+            "--grid {}: must be in [3, 1000]",
+            args.grid
+        )));
+    }
+    if !(args.omega_max.is_finite() && args.omega_max > 0.0) {
+        return Err(bad_input(format!(
+            "--omega-max {}: must be positive",
+            args.omega_max
+        )));
+    }
+    if !(args.discount > 0.0 && args.discount < 1.0) {
+        return Err(bad_input(format!(
+            "--discount {}: must be in (0, 1)",
+            args.discount
+        )));
+    }
+    if !(args.kp.is_finite() && args.kd.is_finite()) {
+        return Err(bad_input("--kp and --kd must be finite"));
+    }
+    if !(2..=5000).contains(&args.samples) {
+        return Err(bad_input(format!(
+            "--samples {}: must be in [2, 5000]",
+            args.samples
+        )));
+    }
+    let pole_config = PoleConfig {
+        failure: false,
+        start_angle: std::f64::consts::PI,
+        max_velocity: PoleConfig::default().max_velocity.max(args.omega_max),
+        ..PoleConfig::default()
+    };
+    let pole = Pole::new(pole_config);
+    let controller = PdController {
+        kp: args.kp,
+        kd: args.kd,
+    };
+    let grid = Grid {
+        n_theta: args.grid,
+        n_omega: args.grid,
+        omega_max: args.omega_max,
+    };
+
+    let started = std::time::Instant::now();
+    let dp = dp_values(&pole, controller, &grid, args.discount, 1e-8, 20_000);
+    let dp_seconds = started.elapsed().as_secs_f64();
+    let mut rng = StdRng::seed_from_u64(args.seed);
+    let settings = GpSettings {
+        samples: args.samples,
+        ..GpSettings::default()
+    };
+    let started = std::time::Instant::now();
+    let gp = gp_values(&pole, controller, &grid, args.discount, &settings, &mut rng)
+        .context("GP regression of the Monte-Carlo returns")?;
+    let gp_seconds = started.elapsed().as_secs_f64();
+    let rmse = unit_rmse(&dp.values, &gp.values);
+
+    std::fs::create_dir_all(&args.out).with_context(|| format!("create {}", args.out.display()))?;
+    write_csv(&args.out.join("dp.csv"), &grid, &dp.values)?;
+    write_csv(&args.out.join("gp.csv"), &grid, &gp.values)?;
+    let dp_title = format!("fixed-resolution DP ({0}×{0} grid)", args.grid);
+    write_heat_map(&args.out.join("dp.png"), &grid, &dp.values, &dp_title)?;
+    let gp_title = format!("GP regression ({} Monte-Carlo returns)", args.samples);
+    write_heat_map(&args.out.join("gp.png"), &grid, &gp.values, &gp_title)?;
+    let summary = serde_json::json!({
+        "controller": { "kp": args.kp, "kd": args.kd },
+        "grid": args.grid,
+        "omega_max": args.omega_max,
+        "discount": args.discount,
+        "dp_sweeps": dp.sweeps,
+        "dp_residual": dp.residual,
+        "dp_seconds": dp_seconds,
+        "gp_samples": args.samples,
+        "gp_lengthscales": gp.lengthscales,
+        "gp_signal_var": gp.signal_var,
+        "gp_noise_var": gp.noise_var,
+        "gp_seconds": gp_seconds,
+        "unit_range_rmse": rmse,
+    });
+    let summary_text = serde_json::to_string_pretty(&summary).context("encode summary")?;
+    std::fs::write(args.out.join("summary.json"), summary_text + "\n")
+        .with_context(|| format!("write {}", args.out.join("summary.json").display()))?;
+    println!(
+        "DP: {} sweeps (residual {:.1e}), GP: {} samples; RMSE after scaling both to [0, 1]: \
+         {rmse:.4} -> {}",
+        dp.sweeps,
+        dp.residual,
+        args.samples,
+        args.out.display()
+    );
+    Ok(())
+}
+
+fn write_csv(path: &Path, grid: &Grid, values: &[f64]) -> Result<()> {
+    let mut text = String::from("theta,omega,value\n");
+    for (s, v) in grid.states().zip(values) {
+        writeln!(text, "{},{},{}", s[0], s[1], v).expect("write to String");
+    }
+    std::fs::write(path, text).with_context(|| format!("write {}", path.display()))
+}
+
+/// A heat map of `values` over θ (x axis) × ω (y axis), blue low to red high.
+fn write_heat_map(path: &Path, grid: &Grid, values: &[f64], title: &str) -> Result<()> {
+    let draw = || -> Result<(), Box<dyn std::error::Error>> {
+        let root = BitMapBackend::new(path, (640, 520)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0.0..std::f64::consts::TAU, -grid.omega_max..grid.omega_max)?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc("θ (rad, upright at 0 and 2π)")
+            .y_desc("ω (rad/s)")
+            .draw()?;
+        let lo = values.iter().cloned().fold(f64::INFINITY, f64::min);
+        let hi = values.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let span = if hi > lo { hi - lo } else { 1.0 };
+        let (dt, dw) = (
+            std::f64::consts::TAU / grid.n_theta as f64,
+            2.0 * grid.omega_max / (grid.n_omega - 1) as f64,
+        );
+        chart.draw_series(grid.states().zip(values).map(|(s, v)| {
+            let colour = HSLColor(0.66 * (1.0 - (v - lo) / span), 0.9, 0.5);
+            Rectangle::new(
+                [(s[0], s[1] - dw / 2.0), (s[0] + dt, s[1] + dw / 2.0)],
+                colour.filled(),
+            )
+        }))?;
+        root.present()?;
+        Ok(())
+    };
+    draw().map_err(|e| anyhow::anyhow!("draw {}: {e}", path.display()))
+}
