@@ -6,8 +6,7 @@
 //! The pole runs over the whole circle without the failure rule (the figure shows
 //! θ ∈ [0, 2π]); the other pole constants are the defaults of DESIGN.md §5.
 
-use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
@@ -15,11 +14,11 @@ use gprl_rl::algorithms::pd_value::{
     dp_values, gp_values, unit_rmse, GpSettings, Grid, PdController,
 };
 use gprl_rl::envs::pole::{Config as PoleConfig, Pole};
-use plotters::prelude::*;
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 
 use crate::exit::bad_input;
+use crate::plot::Grid2;
 
 #[derive(Args)]
 pub struct EvaluatePdArgs {
@@ -109,12 +108,17 @@ pub fn run(args: EvaluatePdArgs) -> Result<()> {
     let rmse = unit_rmse(&dp.values, &gp.values);
 
     std::fs::create_dir_all(&args.out).with_context(|| format!("create {}", args.out.display()))?;
-    write_csv(&args.out.join("dp.csv"), &grid, &dp.values)?;
-    write_csv(&args.out.join("gp.csv"), &grid, &gp.values)?;
-    let dp_title = format!("fixed-resolution DP ({0}×{0} grid)", args.grid);
-    write_heat_map(&args.out.join("dp.png"), &grid, &dp.values, &dp_title)?;
-    let gp_title = format!("GP regression ({} Monte-Carlo returns)", args.samples);
-    write_heat_map(&args.out.join("gp.png"), &grid, &gp.values, &gp_title)?;
+    let (dp_grid, gp_grid) = (grid2(&grid, &dp.values), grid2(&grid, &gp.values));
+    dp_grid.write_csv(&args.out.join("dp.csv"))?;
+    gp_grid.write_csv(&args.out.join("gp.csv"))?;
+    dp_grid.write_png(
+        &args.out.join("dp.png"),
+        &format!("DP, {0}×{0} grid", args.grid),
+    )?;
+    gp_grid.write_png(
+        &args.out.join("gp.png"),
+        &format!("GP, {} MC returns", args.samples),
+    )?;
     let summary = serde_json::json!({
         "controller": { "kp": args.kp, "kd": args.kd },
         "grid": args.grid,
@@ -144,47 +148,12 @@ pub fn run(args: EvaluatePdArgs) -> Result<()> {
     Ok(())
 }
 
-fn write_csv(path: &Path, grid: &Grid, values: &[f64]) -> Result<()> {
-    let mut text = String::from("theta,omega,value\n");
-    for (s, v) in grid.states().zip(values) {
-        writeln!(text, "{},{},{}", s[0], s[1], v).expect("write to String");
+/// The values on `grid` as a [`Grid2`] (θ-major, as both store them).
+fn grid2(grid: &Grid, values: &[f64]) -> Grid2 {
+    Grid2 {
+        names: ["theta", "omega", "value"].map(str::to_owned),
+        xs: (0..grid.n_theta).map(|i| grid.theta(i)).collect(),
+        ys: (0..grid.n_omega).map(|j| grid.omega(j)).collect(),
+        values: values.to_vec(),
     }
-    std::fs::write(path, text).with_context(|| format!("write {}", path.display()))
-}
-
-/// A heat map of `values` over θ (x axis) × ω (y axis), blue low to red high.
-fn write_heat_map(path: &Path, grid: &Grid, values: &[f64], title: &str) -> Result<()> {
-    let draw = || -> Result<(), Box<dyn std::error::Error>> {
-        let root = BitMapBackend::new(path, (640, 520)).into_drawing_area();
-        root.fill(&WHITE)?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(50)
-            .build_cartesian_2d(0.0..std::f64::consts::TAU, -grid.omega_max..grid.omega_max)?;
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .x_desc("θ (rad, upright at 0 and 2π)")
-            .y_desc("ω (rad/s)")
-            .draw()?;
-        let lo = values.iter().cloned().fold(f64::INFINITY, f64::min);
-        let hi = values.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
-        let span = if hi > lo { hi - lo } else { 1.0 };
-        let (dt, dw) = (
-            std::f64::consts::TAU / grid.n_theta as f64,
-            2.0 * grid.omega_max / (grid.n_omega - 1) as f64,
-        );
-        chart.draw_series(grid.states().zip(values).map(|(s, v)| {
-            let colour = HSLColor(0.66 * (1.0 - (v - lo) / span), 0.9, 0.5);
-            Rectangle::new(
-                [(s[0], s[1] - dw / 2.0), (s[0] + dt, s[1] + dw / 2.0)],
-                colour.filled(),
-            )
-        }))?;
-        root.present()?;
-        Ok(())
-    };
-    draw().map_err(|e| anyhow::anyhow!("draw {}: {e}", path.display()))
 }
