@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+pub mod bench;
 pub mod evaluate_pd;
 pub mod gp;
 pub mod learner;
