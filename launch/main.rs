@@ -32,6 +32,8 @@ enum Command {
     Run(Box<commands::run::RunArgs>),
     /// List the presets.
     Presets,
+    /// Benchmarks (`gprl bench ipc`).
+    Bench(commands::bench::BenchArgs),
     /// The simulator service of one worker (started by `gprl run`).
     #[command(hide = true)]
     Sim(commands::sim::SimArgs),
@@ -47,6 +49,8 @@ enum Command {
     Replay(commands::replay::ReplayArgs),
     /// Draw the value function a run learned (value.csv, value.png in the run directory).
     ValueMap(commands::value_map::ValueMapArgs),
+    /// The value function of a fixed PD controller on `pole` by DP and by GP (Fig. 1).
+    EvaluatePd(commands::evaluate_pd::EvaluatePdArgs),
 }
 
 fn main() {
@@ -55,11 +59,13 @@ fn main() {
         Command::Run(args) => commands::run::run(*args),
         Command::Presets => commands::presets::run(),
         Command::Gp(args) => commands::gp::run(args),
+        Command::Bench(args) => commands::bench::run(args),
         Command::Sim(args) => commands::sim::run(args),
         Command::Worker(args) => commands::worker::run(args),
         Command::Learner(args) => commands::learner::run(args),
         Command::Replay(args) => commands::replay::run(args),
         Command::ValueMap(args) => commands::value_map::run(args),
+        Command::EvaluatePd(args) => commands::evaluate_pd::run(args),
     };
     exit::exit_with(result)
 }

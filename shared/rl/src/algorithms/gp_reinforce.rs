@@ -192,8 +192,9 @@ pub struct GpReinforce {
     action_low: f64,
     action_high: f64,
     steps: u64,
-    /// The critic kept across steps (`keep_gp`), else `None`.
-    kept: Option<Critic>,
+    /// The critic of the last gradient step: trained on further with `keep_gp`, else
+    /// only kept to answer `state_value`.
+    critic: Option<Critic>,
     /// Basis size of the last critic.
     last_basis: usize,
 }
@@ -247,7 +248,7 @@ impl GpReinforce {
             action_low: low,
             action_high: high,
             steps: 0,
-            kept: None,
+            critic: None,
             last_basis: 0,
         })
     }
@@ -293,7 +294,12 @@ impl GpReinforce {
         rng: &mut dyn RngCore,
     ) -> Result<Critic, LearnError> {
         let model = |e: gprl_gp::GpError| LearnError::Model(Box::new(e));
-        let mut critic = match self.kept.take() {
+        let kept = if self.config.keep_gp {
+            self.critic.take()
+        } else {
+            None
+        };
+        let mut critic = match kept {
             Some(mut critic) => {
                 critic
                     .gp
@@ -411,9 +417,7 @@ impl GpReinforce {
                 Critique { q_hat, q_m, value }
             })
             .collect();
-        if self.config.keep_gp {
-            self.kept = Some(critic);
-        }
+        self.critic = Some(critic);
         Ok(critiques)
     }
 
@@ -472,6 +476,14 @@ impl Learner for GpReinforce {
 
     fn basis_size(&self) -> usize {
         self.last_basis
+    }
+
+    /// V(s) = f(s, μ(s)) at the start of an episode (t = 0), from the last critic.
+    fn state_value(&self, state: &[f64]) -> Option<f64> {
+        let critic = self.critic.as_ref()?;
+        let mut x = Vec::with_capacity(self.input_dim());
+        self.push_input(&mut x, state, self.policy.mean(state), 0);
+        Some(critic.value(&x))
     }
 
     fn parameters(&self) -> Vec<f64> {
@@ -617,7 +629,8 @@ mod tests {
         kept.gradient(&episodes, &mut rng).unwrap();
         let first_basis = kept.basis_size();
         kept.gradient(&episodes, &mut rng).unwrap();
-        assert!(kept.kept.is_some() && kept.basis_size() >= first_basis);
+        assert!(kept.basis_size() >= first_basis);
+        assert!(kept.state_value(&[0.0, 0.0]).is_some_and(f64::is_finite));
 
         let config = Config {
             fit_hyperparameters: true,
