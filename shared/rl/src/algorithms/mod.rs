@@ -5,6 +5,7 @@
 //! `validate`) and a [`Learner`] built by `new(config, env)`; then one variant and one arm
 //! in each `match` below.
 
+pub mod gp_q;
 pub mod reinforce;
 pub mod tabular_q;
 
@@ -18,6 +19,7 @@ use crate::env::Environment;
 #[derive(Clone, Debug, PartialEq)]
 pub enum AlgorithmConfig {
     TabularQ(tabular_q::Config),
+    GpQ(gp_q::Config),
     Reinforce(reinforce::Config),
 }
 
@@ -35,12 +37,13 @@ fn unfit(error: ConfigError) -> LearnError {
 
 impl AlgorithmConfig {
     /// The names `gprl` accepts for `run.algorithm`.
-    pub const NAMES: &'static [&'static str] = &["tabular-q", "reinforce"];
+    pub const NAMES: &'static [&'static str] = &["tabular-q", "gp-q", "reinforce"];
 
     /// Read the configuration of the algorithm called `name` from `table`.
     pub fn from_table<'de, D: Deserializer<'de>>(name: &str, table: D) -> Result<Self, D::Error> {
         match name {
             "tabular-q" => tabular_q::Config::deserialize(table).map(Self::TabularQ),
+            "gp-q" => gp_q::Config::deserialize(table).map(Self::GpQ),
             "reinforce" => reinforce::Config::deserialize(table).map(Self::Reinforce),
             _ => Err(serde::de::Error::custom(format!(
                 "unknown algorithm `{name}` (known: {})",
@@ -52,6 +55,7 @@ impl AlgorithmConfig {
     pub fn name(&self) -> &'static str {
         match self {
             Self::TabularQ(_) => "tabular-q",
+            Self::GpQ(_) => "gp-q",
             Self::Reinforce(_) => "reinforce",
         }
     }
@@ -59,6 +63,7 @@ impl AlgorithmConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         match self {
             Self::TabularQ(config) => config.validate(),
+            Self::GpQ(config) => config.validate(),
             Self::Reinforce(config) => config.validate(),
         }
     }
@@ -73,6 +78,7 @@ impl AlgorithmConfig {
             Self::TabularQ(config) => {
                 Ok(visitor.visit(tabular_q::TabularQ::new(config, env).map_err(unfit)?))
             }
+            Self::GpQ(config) => Ok(visitor.visit(gp_q::GpQ::new(config, env).map_err(unfit)?)),
             Self::Reinforce(config) => {
                 Ok(visitor.visit(reinforce::Reinforce::new(config.clone(), env).map_err(unfit)?))
             }
@@ -85,6 +91,7 @@ impl Serialize for AlgorithmConfig {
     fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
         match self {
             Self::TabularQ(config) => config.serialize(serializer),
+            Self::GpQ(config) => config.serialize(serializer),
             Self::Reinforce(config) => config.serialize(serializer),
         }
     }

@@ -1,0 +1,765 @@
+//! GP Q-learning (paper §3.1, eqs. 5–7): Q(s, a) is an online sparse Gaussian process
+//! over state-action inputs, trained on m-step returns.
+//!
+//! For a visited pair (s_t, a_t) the target is the m-step return (eq. 5)
+//!
+//!   Q^m_t = Σ_{i<m} γ^i r_{t+i} + γ^m max_a Q_pred(s_{t+m}, a)
+//!
+//! (no bootstrap past a terminal state; m = 1 is one-step TD), and the GP is shown the
+//! label of eq. 6/7, y = Q_pred(s_t, a_t) + α · (Q^m_t − Q_pred(s_t, a_t)).
+//!
+//! As the paper writes it (`paper-mc-gp-q`: m = 1, no forgetting, no replay) this does not
+//! learn: every update shrinks the GP's posterior variance, so its effective learning rate
+//! falls like 1/N and it ends up averaging stale targets. Three additions, each an option
+//! here, make it learn (DESIGN.md §6):
+//! - **forgetting**: C ← λC before every update pulls the posterior back toward the prior
+//!   and keeps the GP plastic;
+//! - **m-step returns** (m = 5) carry the reward further per update;
+//! - **backward replay**: after an episode, its pairs are folded in again from the last to
+//!   the first with targets recomputed from the updated GP, so the goal's value travels
+//!   back through the whole episode at once.
+//!
+//! Inputs: the state scaled to the unit box, then the action, either as a/(n−1) ∈ [0, 1]
+//! with an SE factor (correlated actions) or as its index with a kernel that is 1 on equal
+//! actions and 0 otherwise (independent actions). The zero prior mean is optimistic
+//! against −1 step rewards, which is what explores; ε-greedy (the paper's, with a decay per
+//! episode), optimistic UCB and Thompson sampling on the GP's predictive variance are the
+//! alternatives.
+//!
+//! Split: during an episode the actor applies the online updates (the pair t − m once
+//! step t is seen, the rest at the end) to its own copy of the GP and acts on it; when the
+//! episode arrives the learner repeats the same updates on its authoritative GP with the
+//! same code, then does the backward replay.
+
+use gprl_gp::{ActionKernel, GpError, OnlineGp, Sparsity, SquaredExp, StateAction};
+use rand::{Rng, RngCore};
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::algorithm::{ActMode, Actor, Batching, LearnError, Learner};
+use crate::config::{check_positive, check_range, ConfigError};
+use crate::discrete::{action_index, argmax};
+use crate::env::{ActionSpace, Environment, StepOutcome};
+use crate::episode::Episode;
+use crate::returns::m_step_return;
+
+/// How the action enters the kernel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionCoupling {
+    /// a/(n−1) as one more SE input with `action_lengthscale`: neighbouring actions share
+    /// what they learn.
+    Correlated,
+    /// One GP per action sharing the basis and hyperparameters (kernel 0 across actions).
+    Independent,
+}
+
+/// How the actor explores during training.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Exploration {
+    /// A random action with probability ε, else the greedy one (ε = 0: greedy, with the
+    /// optimistic prior doing the exploring).
+    EpsilonGreedy,
+    /// The action with the largest mean + `ucb_bonus`·sd (optimism in the face of
+    /// uncertainty).
+    Ucb,
+    /// The action with the largest draw from each action's predictive distribution
+    /// N(mean, `thompson_scale`²·var), drawn afresh at every step.
+    Thompson,
+}
+
+/// Configuration of `gp-q`. The defaults are the best setting measured
+/// (`docs/mountain-car.md`); `paper-mc-gp-q` is the paper as written.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Discount factor γ, in (0, 1].
+    pub discount: f64,
+    /// Learning rate α of eq. 6: the GP sees Q_pred + α (Q^m − Q_pred). In (0, 1].
+    pub learning_rate: f64,
+    /// m of the m-step return (1: one-step TD; ≥ the episode length: Monte Carlo).
+    pub return_steps: usize,
+    /// Forgetting λ: C ← λC before every GP update, in (0, 1] (1: no forgetting, as the
+    /// paper).
+    pub forgetting: f64,
+    /// Fold each pair in online during the episode (the pair t − m once step t is seen).
+    pub online_updates: bool,
+    /// After each episode, fold its pairs in again from last to first with recomputed
+    /// targets.
+    pub backward_replay: bool,
+    /// How the action enters the kernel: `correlated` or `independent`.
+    pub action_kernel: ActionCoupling,
+    /// SE lengthscale on the action input a/(n−1) when `action_kernel = "correlated"`.
+    pub action_lengthscale: f64,
+    /// SE lengthscales on the state scaled to the unit box, one per state dimension (a
+    /// single value applies to all).
+    pub state_lengthscales: Vec<f64>,
+    /// Signal variance of the SE kernel (the prior variance of Q).
+    pub signal_var: f64,
+    /// Observation noise variance σ0².
+    pub noise_var: f64,
+    /// Most basis vectors the GP keeps (KL-optimal deletion beyond).
+    pub budget: usize,
+    /// A point joins the basis only if its residual variance exceeds this fraction of its
+    /// prior variance, in [0, 1).
+    pub novelty_tol: f64,
+    /// `epsilon-greedy`, `ucb` or `thompson`.
+    pub exploration: Exploration,
+    /// ε of the first episode for ε-greedy, in [0, 1].
+    pub epsilon: f64,
+    /// ε is multiplied by this after every episode, in [0, 1].
+    pub epsilon_decay: f64,
+    /// β of UCB: the bonus is β times the predictive standard deviation.
+    pub ucb_bonus: f64,
+    /// Thompson sampling draws from N(mean, scale²·var).
+    pub thompson_scale: f64,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            discount: 0.99,
+            learning_rate: 1.0,
+            return_steps: 5,
+            forgetting: 0.99,
+            online_updates: true,
+            backward_replay: true,
+            action_kernel: ActionCoupling::Correlated,
+            action_lengthscale: 1.0,
+            state_lengthscales: vec![0.07],
+            signal_var: 1.0,
+            noise_var: 1.0,
+            budget: 300,
+            novelty_tol: 1e-2,
+            exploration: Exploration::EpsilonGreedy,
+            epsilon: 0.0,
+            epsilon_decay: 0.99,
+            ucb_bonus: 1.0,
+            thompson_scale: 1.0,
+        }
+    }
+}
+
+impl Config {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check_range("algorithm.discount", self.discount, f64::MIN_POSITIVE, 1.0)?;
+        check_range(
+            "algorithm.learning_rate",
+            self.learning_rate,
+            f64::MIN_POSITIVE,
+            1.0,
+        )?;
+        if self.return_steps == 0 {
+            return Err(ConfigError::new(
+                "algorithm.return_steps",
+                "must be at least 1",
+            ));
+        }
+        check_range(
+            "algorithm.forgetting",
+            self.forgetting,
+            f64::MIN_POSITIVE,
+            1.0,
+        )?;
+        check_positive("algorithm.action_lengthscale", self.action_lengthscale)?;
+        if self.state_lengthscales.is_empty() {
+            return Err(ConfigError::new(
+                "algorithm.state_lengthscales",
+                "needs at least one value",
+            ));
+        }
+        for &l in &self.state_lengthscales {
+            check_positive("algorithm.state_lengthscales", l)?;
+        }
+        check_positive("algorithm.signal_var", self.signal_var)?;
+        check_positive("algorithm.noise_var", self.noise_var)?;
+        if self.budget == 0 {
+            return Err(ConfigError::new(
+                "algorithm.budget",
+                "must be at least 1 basis vector",
+            ));
+        }
+        check_range(
+            "algorithm.novelty_tol",
+            self.novelty_tol,
+            0.0,
+            1.0 - f64::EPSILON,
+        )?;
+        check_range("algorithm.epsilon", self.epsilon, 0.0, 1.0)?;
+        check_range("algorithm.epsilon_decay", self.epsilon_decay, 0.0, 1.0)?;
+        check_range("algorithm.ucb_bonus", self.ucb_bonus, 0.0, 1e6)?;
+        check_range("algorithm.thompson_scale", self.thompson_scale, 0.0, 1e6)?;
+        if !(self.online_updates || self.backward_replay) {
+            return Err(ConfigError::new(
+                "algorithm.online_updates",
+                "with backward_replay also off nothing would ever be learned",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The Q-function and everything needed to act with it and update it: the learner's
+/// state and, cloned, the policy snapshot (the whole GP, so actors can update it too).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct QModel {
+    gp: OnlineGp<StateAction<SquaredExp>>,
+    config: Config,
+    /// The box each state dimension is scaled from.
+    bounds: Vec<(f64, f64)>,
+    actions: usize,
+    /// The ε of the next episode.
+    epsilon: f64,
+}
+
+impl QModel {
+    fn new(config: &Config, env: &dyn Environment) -> Result<Self, ConfigError> {
+        config.validate()?;
+        let actions = match env.action_space() {
+            ActionSpace::Discrete { n } if n >= 2 => n,
+            _ => {
+                return Err(ConfigError::new(
+                    "run.env",
+                    "gp-q needs at least two discrete actions",
+                ))
+            }
+        };
+        let bounds = env.state_bounds();
+        let lengthscales = match config.state_lengthscales.as_slice() {
+            [single] => vec![*single; bounds.len()],
+            many if many.len() == bounds.len() => many.to_vec(),
+            many => {
+                return Err(ConfigError::new(
+                    "algorithm.state_lengthscales",
+                    format!(
+                        "has {} values, the state has {} dimensions",
+                        many.len(),
+                        bounds.len()
+                    ),
+                ))
+            }
+        };
+        let kernel_error = |e: GpError| ConfigError::new("algorithm", e.to_string());
+        let state_kernel =
+            SquaredExp::new(lengthscales, config.signal_var).map_err(kernel_error)?;
+        let action_kernel = match config.action_kernel {
+            ActionCoupling::Correlated => ActionKernel::continuous(vec![config.action_lengthscale]),
+            ActionCoupling::Independent => ActionKernel::discrete(0.0),
+        }
+        .map_err(kernel_error)?;
+        let sparsity = Sparsity::Budget {
+            max_basis: config.budget,
+            novelty_tol: config.novelty_tol,
+        };
+        let gp = OnlineGp::try_new(
+            StateAction::new(state_kernel, action_kernel),
+            config.noise_var,
+            sparsity,
+        )
+        .map_err(kernel_error)?;
+        Ok(Self {
+            gp,
+            config: config.clone(),
+            bounds,
+            actions,
+            epsilon: config.epsilon,
+        })
+    }
+
+    /// The GP input of (state, action): the state scaled to the unit box, then the action.
+    fn input(&self, state: &[f64], action: usize) -> Vec<f64> {
+        let mut x: Vec<f64> = state
+            .iter()
+            .zip(&self.bounds)
+            .map(|(&s, &(low, high))| (s - low) / (high - low))
+            .collect();
+        x.push(match self.config.action_kernel {
+            ActionCoupling::Correlated => action as f64 / (self.actions - 1) as f64,
+            ActionCoupling::Independent => action as f64,
+        });
+        x
+    }
+
+    /// Q_pred(state, a) for every action.
+    fn values(&self, state: &[f64]) -> Vec<f64> {
+        (0..self.actions)
+            .map(|a| self.gp.predict_mean(&self.input(state, a)))
+            .collect()
+    }
+
+    fn max_value(&self, state: &[f64]) -> f64 {
+        self.values(state)
+            .into_iter()
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    /// The label of eq. 6/7 for the pair at `x` with m-step return `q_m`.
+    fn label(&self, x: &[f64], q_m: f64) -> f64 {
+        let q_pred = self.gp.predict_mean(x);
+        q_pred + self.config.learning_rate * (q_m - q_pred)
+    }
+
+    /// Fold in the pair `t` of `steps`: its m-step return, label and GP update.
+    fn update_pair(
+        &mut self,
+        steps: &Steps<'_>,
+        t: usize,
+        terminated: bool,
+    ) -> Result<(), GpError> {
+        let q_m = m_step_return(
+            steps.rewards,
+            terminated,
+            t,
+            self.config.return_steps,
+            self.config.discount,
+            |k| self.max_value(steps.state(k)),
+        );
+        let x = self.input(steps.state(t), action_index(steps.actions[t], self.actions));
+        let y = self.label(&x, q_m);
+        if self.config.forgetting < 1.0 {
+            self.gp.scale_covariance(self.config.forgetting)?;
+        }
+        self.gp.update(&x, y)
+    }
+
+    /// The online updates due once the last step of `steps` has been seen: the pair whose
+    /// m-step window just closed, and at the end of the episode every pair still open.
+    fn online_updates(&mut self, steps: &Steps<'_>, ended: Option<bool>) -> Result<(), GpError> {
+        let (h, m) = (steps.rewards.len(), self.config.return_steps);
+        let first = h.checked_sub(m);
+        match ended {
+            None => first.map_or(Ok(()), |t| self.update_pair(steps, t, false)),
+            Some(terminated) => {
+                (first.unwrap_or(0)..h).try_for_each(|t| self.update_pair(steps, t, terminated))
+            }
+        }
+    }
+
+    /// All of a finished episode's pairs again, from the last to the first.
+    fn backward_replay(&mut self, steps: &Steps<'_>, terminated: bool) -> Result<(), GpError> {
+        (0..steps.rewards.len())
+            .rev()
+            .try_for_each(|t| self.update_pair(steps, t, terminated))
+    }
+
+    fn choose(&self, state: &[f64], mode: ActMode, rng: &mut dyn RngCore) -> usize {
+        if mode == ActMode::Greedy {
+            return argmax(&self.values(state));
+        }
+        match self.config.exploration {
+            Exploration::EpsilonGreedy => {
+                if self.epsilon > 0.0 && rng.random::<f64>() < self.epsilon {
+                    rng.random_range(0..self.actions)
+                } else {
+                    argmax(&self.values(state))
+                }
+            }
+            Exploration::Ucb => {
+                let scores: Vec<f64> = (0..self.actions)
+                    .map(|a| {
+                        let p = self.gp.predict(&self.input(state, a));
+                        p.mean + self.config.ucb_bonus * p.var.sqrt()
+                    })
+                    .collect();
+                argmax(&scores)
+            }
+            Exploration::Thompson => {
+                let draws: Vec<f64> = (0..self.actions)
+                    .map(|a| {
+                        let p = self.gp.predict(&self.input(state, a));
+                        let z: f64 = StandardNormal.sample(rng);
+                        p.mean + self.config.thompson_scale * p.var.sqrt() * z
+                    })
+                    .collect();
+                argmax(&draws)
+            }
+        }
+    }
+}
+
+/// An episode's steps so far, as slices (a whole [`Episode`] or a prefix of one).
+struct Steps<'a> {
+    dim: usize,
+    /// `rewards.len() + 1` states.
+    states: &'a [f64],
+    actions: &'a [f64],
+    rewards: &'a [f64],
+}
+
+impl<'a> Steps<'a> {
+    fn of(episode: &'a Episode) -> Self {
+        Self {
+            dim: episode.state_dim,
+            states: &episode.states,
+            actions: &episode.actions,
+            rewards: &episode.rewards,
+        }
+    }
+
+    /// The first `h` steps.
+    fn prefix(&self, h: usize) -> Self {
+        Self {
+            dim: self.dim,
+            states: &self.states[..(h + 1) * self.dim],
+            actions: &self.actions[..h],
+            rewards: &self.rewards[..h],
+        }
+    }
+
+    fn state(&self, t: usize) -> &'a [f64] {
+        &self.states[t * self.dim..(t + 1) * self.dim]
+    }
+}
+
+/// The GP Q-learner.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct GpQ {
+    model: QModel,
+}
+
+impl GpQ {
+    pub fn new(config: &Config, env: &dyn Environment) -> Result<Self, ConfigError> {
+        Ok(Self {
+            model: QModel::new(config, env)?,
+        })
+    }
+
+    fn learn_episode(&mut self, episode: &Episode) -> Result<(), GpError> {
+        let steps = Steps::of(episode);
+        let h = episode.len();
+        if self.model.config.online_updates {
+            // Exactly the actor's sequence of online updates.
+            for seen in 1..=h {
+                let ended = (seen == h).then_some(episode.terminated);
+                self.model.online_updates(&steps.prefix(seen), ended)?;
+            }
+        }
+        if self.model.config.backward_replay {
+            self.model.backward_replay(&steps, episode.terminated)?;
+        }
+        self.model.epsilon *= self.model.config.epsilon_decay;
+        Ok(())
+    }
+}
+
+impl Learner for GpQ {
+    type Snapshot = QModel;
+    type Actor = GpQActor;
+
+    fn snapshot(&self) -> QModel {
+        self.model.clone()
+    }
+
+    fn actor(snapshot: &QModel, mode: ActMode) -> GpQActor {
+        GpQActor {
+            model: snapshot.clone(),
+            mode,
+            episode: None,
+            failed: false,
+        }
+    }
+
+    fn batching(&self) -> Batching {
+        Batching {
+            episodes_per_update: 1,
+            on_policy: false,
+        }
+    }
+
+    fn learn(&mut self, episodes: &[Episode], _rng: &mut dyn RngCore) -> Result<(), LearnError> {
+        for episode in episodes {
+            if !episode.is_well_formed() || episode.state_dim != self.model.bounds.len() {
+                return Err(LearnError::MalformedEpisode {
+                    worker: episode.worker,
+                    index: episode.index,
+                });
+            }
+            self.learn_episode(episode)
+                .map_err(|e| LearnError::Model(Box::new(e)))?;
+        }
+        Ok(())
+    }
+
+    fn basis_size(&self) -> usize {
+        self.model.gp.basis_len()
+    }
+
+    fn parameters(&self) -> Vec<f64> {
+        let gp = &self.model.gp;
+        let m = gp.basis_len();
+        let mut parameters = gp.basis_points().to_vec();
+        parameters.extend_from_slice(gp.alpha());
+        parameters.extend((0..m).flat_map(|i| (0..=i).map(move |j| gp.c_entry(i, j))));
+        parameters
+    }
+}
+
+/// Acts on its own copy of the GP and, in training, keeps it up to date with the online
+/// updates of the episode it is collecting.
+pub struct GpQActor {
+    model: QModel,
+    mode: ActMode,
+    /// The episode so far (training with online updates only).
+    episode: Option<Episode>,
+    /// A local update failed: act on the model as it was (the learner reports the error).
+    failed: bool,
+}
+
+impl Actor for GpQActor {
+    fn act(&mut self, state: &[f64], rng: &mut dyn RngCore) -> f64 {
+        self.model.choose(state, self.mode, rng) as f64
+    }
+
+    fn observe(&mut self, state: &[f64], action: f64, outcome: &StepOutcome, next: &[f64]) {
+        if self.mode == ActMode::Greedy || !self.model.config.online_updates || self.failed {
+            return;
+        }
+        let episode = self
+            .episode
+            .get_or_insert_with(|| Episode::new(0, 0, 0, state));
+        episode.push(action, outcome.reward, next);
+        let ended = outcome.done().then_some(outcome.terminated);
+        self.failed = self
+            .model
+            .online_updates(&Steps::of(episode), ended)
+            .is_err();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::envs::mountain_car::{self, MountainCar};
+    use crate::inprocess::{train, Target};
+    use crate::rollout::{run_episode, Provenance};
+    use crate::seeding::{self, Stream};
+
+    fn env() -> MountainCar {
+        MountainCar::new(&mountain_car::Config { max_steps: 1000 })
+    }
+
+    /// A hand-made episode of `rewards` from (−0.5, 0) along a fixed path.
+    fn episode(rewards: &[f64], terminated: bool) -> Episode {
+        let mut episode = Episode::new(0, 0, 0, &[-0.5, 0.0]);
+        for (t, &r) in rewards.iter().enumerate() {
+            let t = t as f64 + 1.0;
+            episode.push(2.0, r, &[-0.5 + 0.05 * t, 0.01 * t]);
+        }
+        episode.terminated = terminated;
+        episode
+    }
+
+    #[test]
+    fn label_blends_the_m_step_return_into_the_prediction() {
+        let config = Config {
+            learning_rate: 0.5,
+            discount: 0.9,
+            return_steps: 2,
+            forgetting: 1.0,
+            ..Config::default()
+        };
+        let mut model = QModel::new(&config, &env()).unwrap();
+        let episode = episode(&[-1.0, -1.0, -1.0], false);
+        let steps = Steps::of(&episode);
+        let x0 = model.input(steps.state(0), 2);
+        // Empty GP: Q_pred = 0 everywhere, so Q² = −1 − 0.9 = −1.9 and y = 0.5 · (−1.9).
+        model.update_pair(&steps, 0, false).unwrap();
+        // One observation y with k* = 1 (signal variance) and σ0² = 1 gives mean k*·y/(k*+σ0²).
+        let y = 0.5 * (-1.0 - 0.9);
+        assert!((model.gp.predict_mean(&x0) - y / 2.0).abs() < 1e-12);
+        // Now Q_pred is non-zero: the label is Q_pred + α (Q^m − Q_pred) with Q^m bootstrapped
+        // from the GP at s_3.
+        let q_pred = model.gp.predict_mean(&model.input(steps.state(1), 2));
+        let bootstrap = model.max_value(steps.state(3));
+        let q_m = -1.0 - 0.9 + 0.81 * bootstrap;
+        let x1 = model.input(steps.state(1), 2);
+        assert_eq!(model.label(&x1, q_m), q_pred + 0.5 * (q_m - q_pred));
+        assert!(q_pred != 0.0 && bootstrap != 0.0);
+    }
+
+    #[test]
+    fn terminal_pairs_do_not_bootstrap() {
+        let config = Config {
+            return_steps: 3,
+            forgetting: 1.0,
+            ..Config::default()
+        };
+        let mut model = QModel::new(&config, &env()).unwrap();
+        let episode = episode(&[-1.0, -1.0], true);
+        let steps = Steps::of(&episode);
+        let x1 = model.input(steps.state(1), 2);
+        // Seed the GP near s_2 with a large value: a terminated episode must ignore it.
+        let x2 = model.input(steps.state(2), 2);
+        model.gp.update(&x2, -50.0).unwrap();
+        let before = model.gp.predict_mean(&x1);
+        model.update_pair(&steps, 1, true).unwrap();
+        // With α = 1 the label is exactly r_1 = −1: the posterior mean moves toward −1.
+        let after = model.gp.predict_mean(&x1);
+        assert!(
+            before < -1.0 && after > before,
+            "before {before}, after {after}"
+        );
+    }
+
+    #[test]
+    fn online_updates_follow_the_m_step_windows() {
+        // m = 2 over 4 steps: pair 0 after step 2, pair 1 after step 3, pairs 2 and 3 at the
+        // end; then the replay folds in all four again.
+        let episode = episode(&[-1.0, -1.0, -1.0, -1.0], true);
+        let steps = Steps::of(&episode);
+        let config = Config {
+            return_steps: 2,
+            ..Config::default()
+        };
+        let mut model = QModel::new(&config, &env()).unwrap();
+        let mut counts = Vec::new();
+        for seen in 1..=4 {
+            model
+                .online_updates(&steps.prefix(seen), (seen == 4).then_some(true))
+                .unwrap();
+            counts.push(model.gp.stats().updates);
+        }
+        assert_eq!(counts, vec![0, 1, 2, 4]);
+        let mut learner = GpQ::new(&config, &env()).unwrap();
+        learner.learn_episode(&episode).unwrap();
+        assert_eq!(learner.model.gp.stats().updates, 8);
+        // Episodes shorter than m still fold in every pair at their end.
+        let short = self::episode(&[-1.0], false);
+        let mut model = QModel::new(
+            &Config {
+                return_steps: 5,
+                ..Config::default()
+            },
+            &env(),
+        )
+        .unwrap();
+        model
+            .online_updates(&Steps::of(&short), Some(false))
+            .unwrap();
+        assert_eq!(model.gp.stats().updates, 1);
+    }
+
+    #[test]
+    fn learner_repeats_the_actors_online_updates() {
+        let config = Config {
+            backward_replay: false,
+            epsilon: 0.3,
+            ..Config::default()
+        };
+        let mut learner = GpQ::new(&config, &env()).unwrap();
+        let mut env = MountainCar::new(&mountain_car::Config { max_steps: 150 });
+        for index in 0..2 {
+            let mut actor = GpQ::actor(&learner.snapshot(), ActMode::Explore);
+            let mut reset = seeding::rng(3, Stream::Reset, 0, index);
+            let mut act = seeding::rng(3, Stream::Act, 0, index);
+            let provenance = Provenance {
+                worker: 0,
+                index,
+                policy_version: index,
+            };
+            let episode = run_episode(&mut env, &mut actor, &mut reset, &mut act, provenance);
+            learner.learn(&[episode], &mut act).unwrap();
+            let local = GpQ { model: actor.model };
+            assert_eq!(local.parameters(), learner.parameters());
+            assert!(learner.basis_size() > 0);
+        }
+    }
+
+    fn trained(config: &Config, seed: u64, episodes: u64) -> GpQ {
+        let mut learner = GpQ::new(config, &env()).unwrap();
+        let mut envs: Vec<Box<dyn Environment>> = vec![Box::new(env())];
+        train(
+            &mut learner,
+            &mut envs,
+            seed,
+            Target::Episodes(episodes),
+            |_, _| {},
+        )
+        .unwrap();
+        learner
+    }
+
+    #[test]
+    fn same_seed_learns_the_same_gp() {
+        for exploration in [
+            Exploration::EpsilonGreedy,
+            Exploration::Ucb,
+            Exploration::Thompson,
+        ] {
+            let config = Config {
+                exploration,
+                epsilon: 0.2,
+                budget: 50,
+                ..Config::default()
+            };
+            let a = trained(&config, 11, 2);
+            assert_eq!(
+                a.parameters(),
+                trained(&config, 11, 2).parameters(),
+                "{exploration:?}"
+            );
+            assert_ne!(
+                a.parameters(),
+                trained(&config, 12, 2).parameters(),
+                "{exploration:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn config_rejects_out_of_range_values() {
+        let bad = [
+            Config {
+                discount: 0.0,
+                ..Config::default()
+            },
+            Config {
+                discount: 1.01,
+                ..Config::default()
+            },
+            Config {
+                learning_rate: -0.5,
+                ..Config::default()
+            },
+            Config {
+                return_steps: 0,
+                ..Config::default()
+            },
+            Config {
+                forgetting: 1.5,
+                ..Config::default()
+            },
+            Config {
+                budget: 0,
+                ..Config::default()
+            },
+            Config {
+                novelty_tol: 1.0,
+                ..Config::default()
+            },
+            Config {
+                noise_var: 0.0,
+                ..Config::default()
+            },
+            Config {
+                state_lengthscales: vec![],
+                ..Config::default()
+            },
+            Config {
+                online_updates: false,
+                backward_replay: false,
+                ..Config::default()
+            },
+        ];
+        for config in bad {
+            assert!(config.validate().is_err(), "{config:?}");
+        }
+        let three = Config {
+            state_lengthscales: vec![0.1, 0.1, 0.1],
+            ..Config::default()
+        };
+        assert!(GpQ::new(&three, &env()).is_err());
+        assert!(GpQ::new(&Config::default(), &env()).is_ok());
+    }
+}
