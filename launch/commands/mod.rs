@@ -1,6 +1,10 @@
 //! One module per subcommand.
 
 pub mod gp;
+pub mod learner;
 pub mod presets;
 pub mod replay;
 pub mod run;
+pub mod sim;
+pub mod value_map;
+pub mod worker;

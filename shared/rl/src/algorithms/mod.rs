@@ -6,6 +6,7 @@
 //! in each `match` below.
 
 pub mod gp_q;
+pub mod gp_reinforce;
 pub mod reinforce;
 pub mod tabular_q;
 
@@ -21,6 +22,7 @@ pub enum AlgorithmConfig {
     TabularQ(tabular_q::Config),
     GpQ(gp_q::Config),
     Reinforce(reinforce::Config),
+    GpReinforce(gp_reinforce::Config),
 }
 
 /// Receives the concrete learner an [`AlgorithmConfig`] builds: the one place where the
@@ -37,7 +39,7 @@ fn unfit(error: ConfigError) -> LearnError {
 
 impl AlgorithmConfig {
     /// The names `gprl` accepts for `run.algorithm`.
-    pub const NAMES: &'static [&'static str] = &["tabular-q", "gp-q", "reinforce"];
+    pub const NAMES: &'static [&'static str] = &["tabular-q", "gp-q", "reinforce", "gp-reinforce"];
 
     /// Read the configuration of the algorithm called `name` from `table`.
     pub fn from_table<'de, D: Deserializer<'de>>(name: &str, table: D) -> Result<Self, D::Error> {
@@ -45,6 +47,7 @@ impl AlgorithmConfig {
             "tabular-q" => tabular_q::Config::deserialize(table).map(Self::TabularQ),
             "gp-q" => gp_q::Config::deserialize(table).map(Self::GpQ),
             "reinforce" => reinforce::Config::deserialize(table).map(Self::Reinforce),
+            "gp-reinforce" => gp_reinforce::Config::deserialize(table).map(Self::GpReinforce),
             _ => Err(serde::de::Error::custom(format!(
                 "unknown algorithm `{name}` (known: {})",
                 Self::NAMES.join(", ")
@@ -57,6 +60,7 @@ impl AlgorithmConfig {
             Self::TabularQ(_) => "tabular-q",
             Self::GpQ(_) => "gp-q",
             Self::Reinforce(_) => "reinforce",
+            Self::GpReinforce(_) => "gp-reinforce",
         }
     }
 
@@ -65,6 +69,7 @@ impl AlgorithmConfig {
             Self::TabularQ(config) => config.validate(),
             Self::GpQ(config) => config.validate(),
             Self::Reinforce(config) => config.validate(),
+            Self::GpReinforce(config) => config.validate(),
         }
     }
 
@@ -82,6 +87,10 @@ impl AlgorithmConfig {
             Self::Reinforce(config) => {
                 Ok(visitor.visit(reinforce::Reinforce::new(config.clone(), env).map_err(unfit)?))
             }
+            Self::GpReinforce(config) => {
+                Ok(visitor
+                    .visit(gp_reinforce::GpReinforce::new(config.clone(), env).map_err(unfit)?))
+            }
         }
     }
 }
@@ -93,6 +102,7 @@ impl Serialize for AlgorithmConfig {
             Self::TabularQ(config) => config.serialize(serializer),
             Self::GpQ(config) => config.serialize(serializer),
             Self::Reinforce(config) => config.serialize(serializer),
+            Self::GpReinforce(config) => config.serialize(serializer),
         }
     }
 }
