@@ -49,6 +49,8 @@ enum Command {
     Replay(commands::replay::ReplayArgs),
     /// Draw the value function a run learned (value.csv, value.png in the run directory).
     ValueMap(commands::value_map::ValueMapArgs),
+    /// The value function of a fixed PD controller on `pole` by DP and by GP (Fig. 1).
+    EvaluatePd(commands::evaluate_pd::EvaluatePdArgs),
 }
 
 fn main() {
@@ -63,6 +65,7 @@ fn main() {
         Command::Learner(args) => commands::learner::run(args),
         Command::Replay(args) => commands::replay::run(args),
         Command::ValueMap(args) => commands::value_map::run(args),
+        Command::EvaluatePd(args) => commands::evaluate_pd::run(args),
     };
     exit::exit_with(result)
 }

@@ -7,6 +7,7 @@
 
 pub mod gp_q;
 pub mod gp_reinforce;
+pub mod pd_value;
 pub mod reinforce;
 pub mod tabular_q;
 
