@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod bench;
+pub mod evaluate_pd;
 pub mod gp;
 pub mod learner;
 pub mod presets;
