@@ -28,7 +28,7 @@ pub struct ServiceArgs {
     #[arg(long)]
     pub config: PathBuf,
     /// Microseconds to poll for the next message before sleeping on an event.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 20)]
     pub spin_us: u64,
 }
 
@@ -66,14 +66,16 @@ struct Service {
 
 /// The children of one run.
 pub struct Children {
+    run: RunId,
     services: Vec<Service>,
     /// How long a child gets to stop after SIGTERM before it is killed.
     grace: Duration,
 }
 
 impl Children {
-    pub fn new(grace: Duration) -> Self {
+    pub fn new(run: RunId, grace: Duration) -> Self {
         Self {
+            run,
             services: Vec::new(),
             grace,
         }
@@ -185,9 +187,14 @@ impl Children {
 }
 
 impl Drop for Children {
-    /// Nothing outlives the launcher, whatever path it leaves by.
+    /// Nothing outlives the launcher, whatever path it leaves by; and what a killed child
+    /// could not remove is removed here, while the launcher still holds the services
+    /// (declare `Children` after the services, so it is dropped first).
     fn drop(&mut self) {
         self.stop("");
+        if let Err(err) = gprl_wire::run::clean_dead_nodes(self.run) {
+            eprintln!("warning: could not clean up after dead services: {err}");
+        }
     }
 }
 

@@ -76,7 +76,7 @@ fn supervise(config: &RunConfig, out: &Path, run: RunId, spin_us: u64) -> Result
         config: out.join("config.toml"),
         spin_us,
     };
-    let mut children = Children::new(GRACE);
+    let mut children = Children::new(run, GRACE);
     children.spawn(
         "learner",
         "learner",
@@ -124,7 +124,16 @@ fn supervise(config: &RunConfig, out: &Path, run: RunId, spin_us: u64) -> Result
     // buffer, and the learner's closing count can be checked against theirs.
     let mut unclean = children.stop("worker");
     unclean.extend(children.stop("simulator"));
-    drain_worker_reports(&worker_reports, &mut reports)?;
+    // Each worker's last report says it is closing; wait briefly for stragglers.
+    let deadline = std::time::Instant::now() + GRACE;
+    loop {
+        drain_worker_reports(&worker_reports, &mut reports)?;
+        let closed = reports.workers.values().filter(|w| w.closing != 0).count();
+        if closed == config.run.workers as usize || std::time::Instant::now() > deadline {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
     unclean.extend(children.stop("learner"));
     while reports.closing.is_none() {
         let Some(sample) = learner_reports.receive()? else {
@@ -137,6 +146,7 @@ fn supervise(config: &RunConfig, out: &Path, run: RunId, spin_us: u64) -> Result
     if !unclean.is_empty() {
         bail!("services did not stop cleanly: {}", unclean.join(", "));
     }
+    drop(children);
     drop(services);
 
     let finished = reports

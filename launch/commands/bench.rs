@@ -60,7 +60,7 @@ pub struct IpcArgs {
     #[arg(long, default_value_t = 20_000)]
     pub samples: usize,
     /// Microseconds every process polls before it sleeps on an event.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 20)]
     pub spin_us: u64,
 }
 
@@ -320,7 +320,7 @@ impl Bench {
             names,
             node,
             services,
-            children: Children::new(Duration::from_secs(1)),
+            children: Children::new(run, Duration::from_secs(1)),
             service_args,
         };
         Ok((bench, config))
@@ -335,8 +335,8 @@ impl Bench {
 impl Drop for Bench {
     fn drop(&mut self) {
         self.children.stop("");
-        self.services = None;
         let _ = wire_run::clean_dead_nodes(self.run);
+        self.services = None;
         let _ = wire_run::release_domain(self.run);
     }
 }

@@ -49,7 +49,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub deterministic: bool,
     /// Microseconds a service polls for its next message before it sleeps on an event.
-    #[arg(long, default_value_t = 50, hide = true)]
+    #[arg(long, default_value_t = 20, hide = true)]
     pub spin_us: u64,
     /// Output directory (default: runs/PRESET-seedS-TIME).
     #[arg(long)]

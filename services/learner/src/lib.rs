@@ -148,7 +148,7 @@ pub fn learn<L: Learner>(
         if run::stop_requested_every(&node, turn) {
             break;
         }
-        // Short spin: under load the next episode is often microseconds away.
+        // Short yielding spin: under load the next episode is often microseconds away.
         let spin_until = Instant::now() + options.spin;
         while !episodes
             .subscriber
@@ -156,7 +156,7 @@ pub fn learn<L: Learner>(
             .map_err(|e| WireError::ipc("check for samples", e))?
             && Instant::now() < spin_until
         {
-            std::hint::spin_loop();
+            std::thread::yield_now();
         }
         if !episodes
             .subscriber

@@ -123,7 +123,7 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
 
     let mut slots: Vec<Slot<L::Actor>> = (0..options.envs).map(|_| Slot::Idle).collect();
     let mut sequence = 0u64;
-    loop {
+    'turns: loop {
         if let Some(newer) = latest_snapshot::<L>(&snapshots, options.run)? {
             policy = newer;
         }
@@ -157,8 +157,14 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
         }
         for (env, (slot, report)) in slots.iter_mut().zip(response.payload()).enumerate() {
             if let Some(finished) = fold_report(slot, report, &options, env)? {
+                match publish_episode(&episodes, &finished, &options) {
+                    Ok(()) => {}
+                    // A stop request cut short the wait for room at the learner: the
+                    // episode is not delivered and not counted; stop cleanly.
+                    Err(_) if run::stop_requested(&node) => break 'turns,
+                    Err(err) => return Err(err),
+                }
                 stats.env_steps += finished.len() as u64;
-                publish_episode(&episodes, &finished, &options)?;
                 stats.published += 1;
                 publish_report(&reports, &options, &stats, false)?;
             }

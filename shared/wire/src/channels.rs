@@ -457,7 +457,9 @@ impl<P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend> Receive
             if start.elapsed() >= spin {
                 break;
             }
-            std::hint::spin_loop();
+            // Yield, not spin: on a machine with more runnable processes than cores, the
+            // process that will answer may be waiting for this very core.
+            std::thread::yield_now();
         }
         match self.listener.timed_wait(|_| {}, block) {
             // A signal cut the sleep short: the caller's loop sees the termination request.
