@@ -116,7 +116,9 @@ impl Default for Config {
             fit_points: 200,
             keep_gp: false,
             forgetting: 0.5,
-            policy: PolicyConfig::default(),
+            // Its gradient directions are better than REINFORCE's, so it takes longer
+            // steps (docs/pole.md: the step-size sweep).
+            policy: PolicyConfig { learning_rate: 4.0, ..PolicyConfig::default() },
         }
     }
 }
