@@ -78,6 +78,9 @@ pub(crate) struct Scratch {
     pub u: Vec<f64>,
     pub v: Vec<f64>,
     pub w: Vec<f64>,
+    /// The diagonal of Q after the last basis change, when the update computed it.
+    pub q_diag: Vec<f64>,
+    pub q_diag_valid: bool,
 }
 
 impl Scratch {
@@ -89,6 +92,7 @@ impl Scratch {
             &mut self.u,
             &mut self.v,
             &mut self.w,
+            &mut self.q_diag,
         ] {
             if v.len() < n {
                 v.resize(n, 0.0);

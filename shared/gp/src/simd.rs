@@ -107,22 +107,35 @@ pub(crate) fn exp_nonpositive<F: MulAdd>(x: f64) -> f64 {
     p * two_k
 }
 
+/// Sum of two 4-lane accumulators, lane-wise first (keeps them one vector register each).
+#[inline(always)]
+fn reduce(lo: [f64; 4], hi: [f64; 4]) -> f64 {
+    let v: [f64; 4] = std::array::from_fn(|t| lo[t] + hi[t]);
+    (v[0] + v[2]) + (v[1] + v[3])
+}
+
 #[inline(always)]
 fn dot_body<F: MulAdd>(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let split = n - n % 8;
-    let mut acc = [0.0; 8];
+    let (mut lo, mut hi) = ([0.0; 4], [0.0; 4]);
     for (ca, cb) in a[..split].chunks_exact(8).zip(b[..split].chunks_exact(8)) {
-        for t in 0..8 {
-            acc[t] = F::mul_add(ca[t], cb[t], acc[t]);
+        for t in 0..4 {
+            lo[t] = F::mul_add(ca[t], cb[t], lo[t]);
+            hi[t] = F::mul_add(ca[t + 4], cb[t + 4], hi[t]);
         }
     }
     // The remainder goes to separate accumulators too: no dependency chain.
-    for ((x, y), acc) in a[split..].iter().zip(&b[split..]).zip(acc.iter_mut()) {
-        *acc = F::mul_add(*x, *y, *acc);
+    let mut rest = [0.0; 8];
+    for ((x, y), r) in a[split..].iter().zip(&b[split..]).zip(rest.iter_mut()) {
+        *r = x * y;
     }
-    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+    reduce(lo, hi)
+        + reduce(
+            [rest[0], rest[1], rest[2], rest[3]],
+            [rest[4], rest[5], rest[6], rest[7]],
+        )
 }
 
 dispatch! {
@@ -136,22 +149,29 @@ pub(crate) fn axpy_dot<F: MulAdd>(a: &[f64], s: f64, y: &mut [f64], x: &[f64]) -
     let n = a.len();
     let (y, x) = (&mut y[..n], &x[..n]);
     let split = n - n % 8;
-    let mut acc = [0.0; 8];
+    let (mut lo, mut hi) = ([0.0; 4], [0.0; 4]);
     for ((ca, cy), cx) in a[..split]
         .chunks_exact(8)
         .zip(y[..split].chunks_exact_mut(8))
         .zip(x[..split].chunks_exact(8))
     {
-        for t in 0..8 {
+        for t in 0..4 {
             cy[t] = F::mul_add(s, ca[t], cy[t]);
-            acc[t] = F::mul_add(ca[t], cx[t], acc[t]);
+            cy[t + 4] = F::mul_add(s, ca[t + 4], cy[t + 4]);
+            lo[t] = F::mul_add(ca[t], cx[t], lo[t]);
+            hi[t] = F::mul_add(ca[t + 4], cx[t + 4], hi[t]);
         }
     }
-    for (i, acc) in (split..n).zip(acc.iter_mut()) {
+    let mut rest = [0.0; 8];
+    for (i, r) in (split..n).zip(rest.iter_mut()) {
         y[i] = F::mul_add(s, a[i], y[i]);
-        *acc = F::mul_add(a[i], x[i], *acc);
+        *r = a[i] * x[i];
     }
-    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+    reduce(lo, hi)
+        + reduce(
+            [rest[0], rest[1], rest[2], rest[3]],
+            [rest[4], rest[5], rest[6], rest[7]],
+        )
 }
 
 /// Body of [`dot`] for use inside other dispatched loops.

@@ -24,11 +24,13 @@ impl<K: Kernel> OnlineGp<K> {
         let mut best = m;
         let mut best_score = q * q / (1.0 / gamma + r);
         {
-            let Scratch { ck, e, .. } = &self.scratch;
+            let Scratch { ck, e, q_diag, .. } = &mut self.scratch;
             for j in 0..m {
                 let a = self.alpha[j] + q * ck[j];
                 let cjj = self.c.get(j, j) + r * ck[j] * ck[j];
-                let qjj = self.q.get(j, j) + e[j] * e[j] / gamma;
+                // Kept for the pruning check after the replacement (saves a strided pass).
+                q_diag[j] = self.q.get(j, j);
+                let qjj = q_diag[j] + e[j] * e[j] / gamma;
                 let score = a * a / (qjj + cjj);
                 if score < best_score {
                     best = j;
@@ -55,33 +57,44 @@ impl<K: Kernel> OnlineGp<K> {
     ///   α̂ = α|_{j→0} + q s̃ − α'_j ṽ/(q*+c*),  α'_j = α_j + q (Ck)_j.
     fn replace(&mut self, j: usize, q: f64, r: f64, gamma: f64, x: &[f64]) {
         let m = self.basis_len();
-        let Scratch { ck, e, u, v, w, .. } = &mut self.scratch;
+        let Scratch {
+            ck,
+            e,
+            u,
+            v,
+            w,
+            q_diag,
+            ..
+        } = &mut self.scratch;
         let (ckj, ej) = (ck[j], e[j]);
         let q_star = self.q.get(j, j) + ej * ej / gamma;
         let c_star = self.c.get(j, j) + r * ckj * ckj;
         let alpha_j = self.alpha[j] + q * ckj;
         ck[j] = 1.0;
         e[j] = -1.0;
-        self.q.column(j, u);
-        self.c.column(j, w);
+        // Columns j of Q and C, with row/column j zeroed for the new point (one pass each).
+        self.q.take_column(j, u);
+        self.c.take_column(j, w);
         u[j] = 0.0;
         w[j] = 0.0;
+        q_diag[j] = 0.0;
         for i in 0..m {
             u[i] += ej / gamma * e[i];
             w[i] += r * ckj * ck[i];
             v[i] = u[i] + w[i];
+            // diag(Q̂) = diag(Q|zeroed) + ẽ²/γ − ũ²/q*, for the pruning check.
+            q_diag[i] += e[i] * e[i] / gamma - u[i] * u[i] / q_star;
         }
         let qc = q_star + c_star;
         self.alpha[j] = 0.0;
         for i in 0..m {
             self.alpha[i] += q * ck[i] - alpha_j * v[i] / qc;
         }
-        self.c.zero_row_col(j);
         self.c
             .add_outer([r, 1.0 / q_star, -1.0 / qc], [&ck[..m], &u[..m], &v[..m]]);
-        self.q.zero_row_col(j);
         self.q
             .add_outer([1.0 / gamma, -1.0 / q_star], [&e[..m], &u[..m]]);
+        self.scratch.q_diag_valid = true;
         let d = self.dim();
         self.basis[j * d..(j + 1) * d].copy_from_slice(x);
         self.stats.full_updates += 1;
@@ -139,13 +152,22 @@ impl<K: Kernel> OnlineGp<K> {
     /// deleted with the KL-optimal downdate, which keeps its information in the others.
     fn prune_near_duplicates(&mut self) {
         if self.prune_tol <= 0.0 {
+            self.scratch.q_diag_valid = false;
             return;
         }
         while self.basis_len() > 1 {
+            let m = self.basis_len();
+            if !self.scratch.q_diag_valid {
+                self.scratch.ensure(m);
+                for j in 0..m {
+                    self.scratch.q_diag[j] = self.q.get(j, j);
+                }
+            }
+            self.scratch.q_diag_valid = false;
             let mut worst = None;
             let mut worst_ratio = self.prune_tol;
-            for j in 0..self.basis_len() {
-                let qjj = self.q.get(j, j);
+            for j in 0..m {
+                let qjj = self.scratch.q_diag[j];
                 let prior = self.kernel.diag(self.basis_point(j));
                 let ratio = if qjj > 0.0 { 1.0 / (qjj * prior) } else { 0.0 };
                 if ratio < worst_ratio {

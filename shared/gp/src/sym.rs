@@ -60,13 +60,6 @@ impl SymMatrix {
         &self.data[j + j * self.cap..self.n + j * self.cap]
     }
 
-    /// The whole column j (both triangles) into `out[..n]`.
-    pub fn column(&self, j: usize, out: &mut [f64]) {
-        for (i, o) in out[..self.n].iter_mut().enumerate() {
-            *o = self.get(i, j);
-        }
-    }
-
     /// Append a zero row and column, re-allocating (doubling) only when full.
     pub fn grow(&mut self) {
         if self.n == self.cap {
@@ -106,10 +99,12 @@ impl SymMatrix {
         self.data.swap(aa, bb);
     }
 
-    /// Set row and column j to zero.
-    pub fn zero_row_col(&mut self, j: usize) {
-        for i in 0..self.n {
-            self.set(i, j, 0.0);
+    /// The whole column j into `out[..n]`, setting row and column j to zero, in one pass.
+    pub fn take_column(&mut self, j: usize, out: &mut [f64]) {
+        for (i, o) in out[..self.n].iter_mut().enumerate() {
+            let k = self.idx(i, j);
+            *o = self.data[k];
+            self.data[k] = 0.0;
         }
     }
 
