@@ -46,11 +46,13 @@ pub struct Config {
     pub centre_spacing: Vec<f64>,
 }
 
+/// The defaults: the best of a sweep over α ∈ {0.1, 0.5, 1}, γ ∈ {0.99, 1}, ε₀ ∈ {0, 0.01,
+/// 0.1} on `mountain-car-paper` (10 seeds, docs/mountain-car.md).
 impl Default for Config {
     fn default() -> Self {
         Self {
             learning_rate: 0.5,
-            discount: 1.0,
+            discount: 0.99,
             epsilon: 0.01,
             epsilon_decay: 0.99,
             cells: vec![20, 12],
