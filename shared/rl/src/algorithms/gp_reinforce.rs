@@ -118,7 +118,10 @@ impl Default for Config {
             forgetting: 0.5,
             // Its gradient directions are better than REINFORCE's, so it takes longer
             // steps (docs/pole.md: the step-size sweep).
-            policy: PolicyConfig { learning_rate: 4.0, ..PolicyConfig::default() },
+            policy: PolicyConfig {
+                learning_rate: 4.0,
+                ..PolicyConfig::default()
+            },
         }
     }
 }

@@ -5,6 +5,7 @@
 //! `validate`) and a [`Learner`] built by `new(config, env)`; then one variant and one arm
 //! in each `match` below.
 
+pub mod gp_q;
 pub mod gp_reinforce;
 pub mod pd_value;
 pub mod reinforce;
@@ -20,6 +21,7 @@ use crate::env::Environment;
 #[derive(Clone, Debug, PartialEq)]
 pub enum AlgorithmConfig {
     TabularQ(tabular_q::Config),
+    GpQ(gp_q::Config),
     Reinforce(reinforce::Config),
     GpReinforce(gp_reinforce::Config),
 }
@@ -38,12 +40,13 @@ fn unfit(error: ConfigError) -> LearnError {
 
 impl AlgorithmConfig {
     /// The names `gprl` accepts for `run.algorithm`.
-    pub const NAMES: &'static [&'static str] = &["tabular-q", "reinforce", "gp-reinforce"];
+    pub const NAMES: &'static [&'static str] = &["tabular-q", "gp-q", "reinforce", "gp-reinforce"];
 
     /// Read the configuration of the algorithm called `name` from `table`.
     pub fn from_table<'de, D: Deserializer<'de>>(name: &str, table: D) -> Result<Self, D::Error> {
         match name {
             "tabular-q" => tabular_q::Config::deserialize(table).map(Self::TabularQ),
+            "gp-q" => gp_q::Config::deserialize(table).map(Self::GpQ),
             "reinforce" => reinforce::Config::deserialize(table).map(Self::Reinforce),
             "gp-reinforce" => gp_reinforce::Config::deserialize(table).map(Self::GpReinforce),
             _ => Err(serde::de::Error::custom(format!(
@@ -56,6 +59,7 @@ impl AlgorithmConfig {
     pub fn name(&self) -> &'static str {
         match self {
             Self::TabularQ(_) => "tabular-q",
+            Self::GpQ(_) => "gp-q",
             Self::Reinforce(_) => "reinforce",
             Self::GpReinforce(_) => "gp-reinforce",
         }
@@ -64,6 +68,7 @@ impl AlgorithmConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         match self {
             Self::TabularQ(config) => config.validate(),
+            Self::GpQ(config) => config.validate(),
             Self::Reinforce(config) => config.validate(),
             Self::GpReinforce(config) => config.validate(),
         }
@@ -79,6 +84,7 @@ impl AlgorithmConfig {
             Self::TabularQ(config) => {
                 Ok(visitor.visit(tabular_q::TabularQ::new(config, env).map_err(unfit)?))
             }
+            Self::GpQ(config) => Ok(visitor.visit(gp_q::GpQ::new(config, env).map_err(unfit)?)),
             Self::Reinforce(config) => {
                 Ok(visitor.visit(reinforce::Reinforce::new(config.clone(), env).map_err(unfit)?))
             }
@@ -95,6 +101,7 @@ impl Serialize for AlgorithmConfig {
     fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
         match self {
             Self::TabularQ(config) => config.serialize(serializer),
+            Self::GpQ(config) => config.serialize(serializer),
             Self::Reinforce(config) => config.serialize(serializer),
             Self::GpReinforce(config) => config.serialize(serializer),
         }
