@@ -302,8 +302,11 @@ impl<K: Kernel> OnlineGp<K> {
         }
         let m = self.basis_len();
         self.kernel_vector(x);
-        let Scratch { k, ck, .. } = &mut self.scratch;
-        self.c.mul_vec(k, ck);
+        let Scratch { k, ck, e, .. } = &mut self.scratch;
+        match self.sparsity {
+            Sparsity::Exact => self.c.mul_vec(k, ck),
+            Sparsity::Budget { .. } => SymMatrix::mul_vec_pair(&self.c, &self.q, k, ck, e),
+        }
         let mean = dot(&k[..m], &self.alpha);
         let latent_var = (kstar + dot(&k[..m], &ck[..m])).max(0.0);
         let denom = self.noise_var + latent_var;
@@ -315,8 +318,7 @@ impl<K: Kernel> OnlineGp<K> {
                 max_basis,
                 novelty_tol,
             } => {
-                let Scratch { k, e, .. } = &mut self.scratch;
-                self.q.mul_vec(k, e);
+                let Scratch { k, e, .. } = &self.scratch;
                 let gamma = kstar - dot(&k[..m], &e[..m]);
                 if gamma < novelty_tol * kstar {
                     self.reduced_update(q, r, gamma.max(0.0));

@@ -123,6 +123,18 @@ impl SymMatrix {
         mul_vec(self.n, self.cap, &self.data, x, y)
     }
 
+    /// ya = A x and yb = B x in one sweep over both matrices (when they have one
+    /// shape, as C and Q in budget mode do):
+    /// x is loaded once per column for both, and the loop overhead is shared.
+    pub fn mul_vec_pair(a: &SymMatrix, b: &SymMatrix, x: &[f64], ya: &mut [f64], yb: &mut [f64]) {
+        if a.n == b.n && a.cap == b.cap {
+            mul_vec_pair(a.n, a.cap, &a.data, &b.data, x, ya, yb)
+        } else {
+            a.mul_vec(x, ya);
+            b.mul_vec(x, yb);
+        }
+    }
+
     /// xᵀ A x.
     pub fn quad_form(&self, x: &[f64]) -> f64 {
         quad_form(self.n, self.cap, &self.data, x)
@@ -196,6 +208,34 @@ fn mul_vec_body<F: MulAdd>(n: usize, cap: usize, data: &[f64], x: &[f64], y: &mu
         // and, by symmetry, as row j (y[j] += a·xᵢ).
         let below = axpy_dot::<F>(&col[1..], xj, &mut y[j + 1..], &x[j + 1..]);
         y[j] += F::mul_add(col[0], xj, below);
+    }
+}
+
+dispatch! {
+    fn mul_vec_pair(n: usize, cap: usize, a: &[f64], b: &[f64], x: &[f64], ya: &mut [f64], yb: &mut [f64]) -> () = mul_vec_pair_body
+}
+
+#[inline(always)]
+fn mul_vec_pair_body<F: MulAdd>(
+    n: usize,
+    cap: usize,
+    a: &[f64],
+    b: &[f64],
+    x: &[f64],
+    ya: &mut [f64],
+    yb: &mut [f64],
+) {
+    let (x, ya, yb) = (&x[..n], &mut ya[..n], &mut yb[..n]);
+    ya.fill(0.0);
+    yb.fill(0.0);
+    for j in 0..n {
+        let ca = &a[j + j * cap..n + j * cap];
+        let cb = &b[j + j * cap..n + j * cap];
+        let xj = x[j];
+        let below_a = axpy_dot::<F>(&ca[1..], xj, &mut ya[j + 1..], &x[j + 1..]);
+        let below_b = axpy_dot::<F>(&cb[1..], xj, &mut yb[j + 1..], &x[j + 1..]);
+        ya[j] += F::mul_add(ca[0], xj, below_a);
+        yb[j] += F::mul_add(cb[0], xj, below_b);
     }
 }
 
