@@ -69,6 +69,10 @@ pub const DEFAULT_REFACTOR_EVERY_PER_BASIS: u64 = 20;
 /// Default pruning tolerance as a fraction of the novelty tolerance.
 pub const DEFAULT_PRUNE_FRACTION: f64 = 0.1;
 
+/// Budgets up to this size get their matrices allocated in full at once (so growth
+/// never re-allocates); larger ones start here and double as the basis grows.
+pub(crate) const MAX_PREALLOCATED: usize = 1025;
+
 /// Reusable work vectors (not part of the state).
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Scratch {
@@ -154,7 +158,7 @@ impl<K: Kernel> OnlineGp<K> {
                 novelty_tol,
             } => (
                 // Room for one extra vector so growth never re-allocates.
-                max_basis.saturating_add(1).min(4096),
+                max_basis.saturating_add(1).min(MAX_PREALLOCATED),
                 novelty_tol * DEFAULT_PRUNE_FRACTION,
             ),
         };

@@ -8,7 +8,7 @@ use serde::de::{DeserializeOwned, Error as _};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::kernel::Kernel;
-use crate::online::{validate_config, OnlineGp, Scratch, Sparsity, Stats};
+use crate::online::{validate_config, OnlineGp, Scratch, Sparsity, Stats, MAX_PREALLOCATED};
 use crate::sym::SymMatrix;
 
 #[derive(Serialize)]
@@ -81,7 +81,7 @@ impl<K: Kernel> State<K> {
                 if m > max_basis {
                     return Err(format!("{m} basis vectors exceed the budget {max_basis}"));
                 }
-                max_basis.saturating_add(1).min(4096).max(m)
+                max_basis.saturating_add(1).min(MAX_PREALLOCATED).max(m)
             }
         };
         let c = SymMatrix::from_packed(m, &self.c_packed, capacity)

@@ -61,3 +61,27 @@ fn state_action_kernel_is_the_product_of_its_parts() {
     assert!((discrete.eval(&s, &u) - 0.3 * state.eval(&s[..2], &u[..2])).abs() < 1e-15);
     assert_eq!(discrete.diag(&s), 1.5);
 }
+
+#[test]
+fn a_budget_beyond_the_preallocation_grows_c_and_q_together() {
+    // Lengthscale 0.01 on points 0.1 apart: every point is novel, nothing is deleted,
+    // so the budget GP must agree with the exact one while its matrices re-allocate.
+    let kernel = SquaredExp::new(vec![0.01], 1.0).unwrap();
+    let budget = Sparsity::Budget {
+        max_basis: 5000,
+        novelty_tol: 1e-3,
+    };
+    let mut sparse = OnlineGp::new(kernel.clone(), 0.1, budget);
+    let mut exact = OnlineGp::new(kernel, 0.1, Sparsity::Exact);
+    for i in 0..1040 {
+        let x = [i as f64 * 0.1];
+        sparse.update(&x, (i as f64).sin()).unwrap();
+        exact.update(&x, (i as f64).sin()).unwrap();
+    }
+    assert_eq!(sparse.basis_len(), 1040);
+    for i in [0, 500, 1030, 1039] {
+        let x = [i as f64 * 0.1 + 0.003];
+        let (a, b) = (sparse.predict(&x), exact.predict(&x));
+        assert!((a.mean - b.mean).abs() < 1e-12 && (a.var - b.var).abs() < 1e-12);
+    }
+}
