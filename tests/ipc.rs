@@ -5,166 +5,14 @@
 //! names and shared-memory files); a guard kills and reaps the launcher, and any service
 //! process of the run still alive, when a test ends, passing or failing.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
+use common::*;
 use gprl_wire::run::leftover_files;
-use gprl_wire::RunId;
 use serde_json::Value;
-
-const GPRL: &str = env!("CARGO_BIN_EXE_gprl");
-
-/// A scratch directory per test, removed when the test passes.
-struct Scratch(PathBuf);
-
-impl Scratch {
-    fn new(name: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!("gprl-ipc-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("create scratch dir");
-        Self(dir)
-    }
-
-    fn path(&self, name: &str) -> PathBuf {
-        self.0.join(name)
-    }
-
-    /// A preset file for this test.
-    fn preset(&self, name: &str, text: &str) -> String {
-        let path = self.path(&format!("{name}.toml"));
-        std::fs::write(&path, text).expect("write preset");
-        path.to_string_lossy().into_owned()
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        if !std::thread::panicking() {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-}
-
-/// A running `gprl run`: killed and reaped, with every process of its run, on drop.
-struct Launch {
-    child: Child,
-    out: PathBuf,
-}
-
-impl Launch {
-    fn start(preset: &str, out: &Path, args: &[&str]) -> Self {
-        let child = Command::new(GPRL)
-            .arg("run")
-            .arg(preset)
-            .arg("--out")
-            .arg(out)
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("start gprl");
-        Self {
-            child,
-            out: out.to_owned(),
-        }
-    }
-
-    /// Wait for the launcher to exit (at most `limit`); its status and stderr.
-    fn finish(mut self, limit: Duration) -> (ExitStatus, String) {
-        let deadline = Instant::now() + limit;
-        loop {
-            if let Some(status) = self.child.try_wait().expect("wait") {
-                let mut stderr = String::new();
-                if let Some(mut pipe) = self.child.stderr.take() {
-                    use std::io::Read;
-                    let _ = pipe.read_to_string(&mut stderr);
-                }
-                return (status, stderr);
-            }
-            assert!(
-                Instant::now() < deadline,
-                "gprl run did not finish within {limit:?}"
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    /// The run id, once the launcher has written it.
-    fn run_id(&self, limit: Duration) -> RunId {
-        let path = self.out.join("run_id");
-        let deadline = Instant::now() + limit;
-        loop {
-            if let Some(id) = std::fs::read_to_string(&path)
-                .ok()
-                .and_then(|t| t.trim().parse().ok())
-            {
-                return id;
-            }
-            assert!(Instant::now() < deadline, "no run id after {limit:?}");
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-
-    fn signal(&self, signal: libc::c_int) {
-        // SAFETY: kill has no memory-safety preconditions; the pid is our unreaped child.
-        unsafe { libc::kill(self.child.id() as libc::pid_t, signal) };
-    }
-}
-
-impl Drop for Launch {
-    fn drop(&mut self) {
-        if self.child.try_wait().ok().flatten().is_none() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-        if let Ok(id) = std::fs::read_to_string(self.out.join("run_id")) {
-            for pid in processes_of_run(id.trim()) {
-                // SAFETY: as above; these are leftovers of this test's run.
-                unsafe { libc::kill(pid, libc::SIGKILL) };
-            }
-        }
-    }
-}
-
-/// Live processes whose command line names the run (every service gets `--run-id ID`).
-fn processes_of_run(id: &str) -> Vec<libc::pid_t> {
-    let Ok(entries) = std::fs::read_dir("/proc") else {
-        return Vec::new();
-    };
-    entries
-        .flatten()
-        .filter_map(|entry| entry.file_name().to_str()?.parse::<libc::pid_t>().ok())
-        .filter(|pid| {
-            let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-            let state = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-            let zombie = state
-                .rsplit(')')
-                .next()
-                .is_some_and(|rest| rest.trim_start().starts_with('Z'));
-            !zombie
-                && String::from_utf8_lossy(&cmdline)
-                    .split('\0')
-                    .any(|arg| arg == id)
-        })
-        .collect()
-}
-
-fn summary(out: &Path) -> Value {
-    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
-    serde_json::from_str(&text).expect("summary.json parses")
-}
-
-fn parameters(out: &Path) -> Vec<f64> {
-    let text = std::fs::read_to_string(out.join("parameters.json")).expect("parameters.json");
-    serde_json::from_str(&text).expect("parameters.json parses")
-}
-
-fn count(summary: &Value, key: &str) -> u64 {
-    summary[key]
-        .as_u64()
-        .unwrap_or_else(|| panic!("summary.{key} is a count: {summary}"))
-}
 
 /// Run to the end; assert success, that nothing was lost or duplicated, and that the run
 /// left no file behind.
@@ -201,8 +49,6 @@ fn run_ok(preset: &str, out: &Path, args: &[&str]) -> Value {
     summary
 }
 
-const POLE: &str = "[run]\nenv = \"pole\"\nalgorithm = \"reinforce\"\nseed = 11\nsteps = 100\n\
-                    [evaluation]\nepisodes = 20\n";
 const MOUNTAIN_CAR: &str = "[run]\nenv = \"mountain-car\"\nalgorithm = \"tabular-q\"\nseed = 5\n\
                             episodes = 24\n[evaluation]\nepisodes = 2\n";
 
@@ -287,27 +133,6 @@ fn one_and_four_workers_both_complete() {
         assert_eq!(summary["workers"].as_u64(), workers.parse().ok());
         assert_eq!(count(&summary, "gradient_steps"), 15);
     }
-}
-
-/// Start a run that would take minutes and wait until it is learning.
-fn long_run(scratch: &Scratch, name: &str) -> (Launch, RunId) {
-    let preset = scratch.preset(name, POLE);
-    let launch = Launch::start(
-        &preset,
-        &scratch.path(name),
-        &["--workers", "2", "--steps", "1000000"],
-    );
-    let run = launch.run_id(Duration::from_secs(30));
-    let metrics = scratch.path(name).join("metrics.csv");
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count()) < 3 {
-        assert!(
-            Instant::now() < deadline,
-            "the run never reported an update"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    (launch, run)
 }
 
 #[test]

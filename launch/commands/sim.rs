@@ -6,6 +6,11 @@ use gprl_sim::SimOptions;
 
 use crate::supervisor::ServiceArgs;
 
+/// Test-only fault switch: with `GPRL_FAULT_NAN_EVERY=N` (N ≥ 1) in the environment of
+/// `gprl run`, every simulator reports a NaN reward for every N-th step it takes, so the
+/// tests can check that such episodes are refused and counted, never learned from.
+pub const FAULT_NAN_EVERY: &str = "GPRL_FAULT_NAN_EVERY";
+
 #[derive(Args)]
 pub struct SimArgs {
     #[command(flatten)]
@@ -25,7 +30,18 @@ pub fn run(args: SimArgs) -> Result<()> {
         worker: args.worker,
         seed: config.run.seed,
         spin: args.service.spin(),
+        nan_reward_every: nan_fault()?,
     };
     gprl_sim::serve(envs, options)?;
     Ok(())
+}
+
+fn nan_fault() -> Result<Option<u64>> {
+    let Ok(text) = std::env::var(FAULT_NAN_EVERY) else {
+        return Ok(None);
+    };
+    match text.parse::<u64>() {
+        Ok(n) if n >= 1 => Ok(Some(n)),
+        _ => anyhow::bail!("{FAULT_NAN_EVERY}={text}: expected a whole number of steps >= 1"),
+    }
 }

@@ -182,7 +182,13 @@ pub fn learn<L: Learner>(
             {
                 Ok(episode) => episode,
                 Err(reason) => {
-                    tracing::warn!("refused an episode: {reason}");
+                    let header = sample.user_header();
+                    // The reason goes to the run's stderr: a refused episode is a fault
+                    // of a simulator or of the wire, and the user must hear of it.
+                    eprintln!(
+                        "learner: refused episode {} of worker {}: {reason}",
+                        header.index, header.worker
+                    );
                     counts.refused += 1;
                     continue;
                 }

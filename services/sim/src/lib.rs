@@ -26,6 +26,9 @@ pub struct SimOptions {
     pub seed: u64,
     /// How long to poll for the next request before sleeping on the event service.
     pub spin: Duration,
+    /// Test-only fault: report a NaN reward for every `n`-th environment step (counted
+    /// over the whole batch), as a diverging simulator would. `None` in real runs.
+    pub nan_reward_every: Option<u64>,
 }
 
 /// What a simulator did, when it stops.
@@ -152,7 +155,10 @@ fn serve_one(
     if slot.started && command == EnvCommand::Step {
         let outcome = slot.env.step(action);
         stats.env_steps += 1;
-        report.reward = outcome.reward;
+        report.reward = match options.nan_reward_every {
+            Some(n) if stats.env_steps % n == 0 => f64::NAN,
+            _ => outcome.reward,
+        };
         report.stepped = 1;
         report.terminated = u8::from(outcome.terminated);
         report.truncated = u8::from(outcome.truncated);

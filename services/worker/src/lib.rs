@@ -334,9 +334,15 @@ fn fold_report<A: Actor>(
                 truncated: report.truncated != 0,
             };
             let next = &report.state[..dim];
-            running
-                .actor
-                .observe(&running.state, running.action, &outcome, next);
+            // A non-finite number from the simulator must not reach the actor's model
+            // (its actions would turn non-finite too); the episode still carries it, so
+            // the learner refuses and counts the whole episode.
+            let finite = outcome.reward.is_finite() && next.iter().all(|v| v.is_finite());
+            if finite {
+                running
+                    .actor
+                    .observe(&running.state, running.action, &outcome, next);
+            }
             running.episode.push(running.action, outcome.reward, next);
             running.state.copy_from_slice(next);
             if outcome.done() {
