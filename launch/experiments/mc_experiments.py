@@ -72,7 +72,7 @@ def comparison(args):
         ("Tabular Q (20×12 grid)", "paper-mc-tabular-q", {}, "61 episodes, 358 steps"),
         ("GP-Q (this project's defaults)", "paper-mc-gp-q", {}, "146 episodes, 171 steps"),
     ]
-    print(f"| method | converged (episode) | greedy steps at convergence | "
+    print(f"| method | converged (episode) | final 10-episode average (greedy steps) | "
           f"greedy steps at {args.episodes} | paper |")
     print("|---|---|---|---|---|")
     for name, preset, sets, paper in methods:

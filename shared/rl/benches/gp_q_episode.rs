@@ -4,20 +4,37 @@
 //! backward replay) — two GP updates and a few predictions per step.
 //!
 //! The learner is first trained for 30 episodes, so the basis is full and the episodes
-//! are near the greedy length (~100 steps). Besides the episode, one GP update and one
-//! greedy action are timed in the same run, so the episode's cost reads as a ratio too.
+//! are near the greedy length (~100 steps). Besides the episode, one greedy action (three
+//! mean predictions) is timed in the same run, so the episode's cost reads as a ratio too.
+//!
+//! Times are the benchmark thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`), not wall time:
+//! this machine is shared, and with more runnable processes than cores wall time
+//! measures the other processes as much as this one.
 //!
 //! `cargo bench -p gprl-rl --bench gp_q_episode`
 
 use std::hint::black_box;
+use std::time::Duration;
 
-use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
+use criterion::{criterion_group, criterion_main, Criterion};
 use gprl_rl::algorithms::gp_q::{Config, GpQ};
 use gprl_rl::envs::mountain_car::{self, MountainCar};
 use gprl_rl::inprocess::{train, Target};
 use gprl_rl::rollout::{run_episode, Provenance};
 use gprl_rl::seeding::{self, Stream};
 use gprl_rl::{ActMode, Actor, Environment, Learner};
+
+/// CPU time consumed by this thread so far.
+fn thread_cpu_time() -> Duration {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; the clock id is a constant libc knows.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
+    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+}
 
 fn trained_learner() -> GpQ {
     let training = mountain_car::Config { max_steps: 1000 };
@@ -36,10 +53,13 @@ fn training_episode(c: &mut Criterion) {
     group.sample_size(30);
     let mut index = 0u64;
     group.bench_function("training_episode", |b| {
-        b.iter_batched(
-            || learner.clone(),
-            |mut learner| {
+        b.iter_custom(|iterations| {
+            let mut spent = Duration::ZERO;
+            for _ in 0..iterations {
+                // Every episode starts from the same trained learner (cloning is not timed).
+                let mut learner = learner.clone();
                 index += 1;
+                let started = thread_cpu_time();
                 let mut actor = GpQ::actor(&learner.snapshot(), ActMode::Explore);
                 let mut reset = seeding::rng(99, Stream::Reset, 0, index);
                 let mut act = seeding::rng(99, Stream::Act, 0, index);
@@ -50,16 +70,23 @@ fn training_episode(c: &mut Criterion) {
                 };
                 let episode = run_episode(&mut env, &mut actor, &mut reset, &mut act, provenance);
                 learner.learn(&[episode], &mut act).expect("learn");
-                learner
-            },
-            BatchSize::LargeInput,
-        )
+                spent += thread_cpu_time() - started;
+                black_box(learner);
+            }
+            spent
+        })
     });
     let snapshot = learner.snapshot();
     group.bench_function("greedy_action", |b| {
         let mut actor = GpQ::actor(&snapshot, ActMode::Greedy);
         let mut rng = seeding::rng(99, Stream::Act, 0, 0);
-        b.iter(|| actor.act(black_box(&[-0.5, 0.01]), &mut rng))
+        b.iter_custom(|iterations| {
+            let started = thread_cpu_time();
+            for _ in 0..iterations {
+                black_box(actor.act(black_box(&[-0.5, 0.01]), &mut rng));
+            }
+            thread_cpu_time() - started
+        })
     });
     group.finish();
 }

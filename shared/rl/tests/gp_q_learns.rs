@@ -21,9 +21,9 @@ fn gp_q_solves_mountain_car_within_thirty_episodes() {
     let mut envs: Vec<Box<dyn Environment>> = vec![Box::new(MountainCar::new(&training))];
     train(&mut learner, &mut envs, 0, Target::Episodes(30), |_, _| {}).unwrap();
     let after = greedy_steps(&learner);
-    // The untrained greedy policy never reaches the goal. After 30 episodes the release
-    // runs of docs/mountain-car.md measured 100–134 steps over 10 seeds (optimum ~98;
-    // gymnasium's "solved" is 110): 140 leaves a wide margin.
+    // The untrained greedy policy never reaches the goal. After 30 episodes the defaults
+    // were at 114.9 ± 12.5 steps over 10 seeds (docs/mountain-car.md, 100 starts; optimum
+    // ~98, gymnasium's "solved" 110): 140 leaves a wide margin.
     assert_eq!(before, 200.0);
     assert!(after < 140.0, "greedy steps after 30 episodes: {after}");
 }

@@ -8,7 +8,8 @@
 //! (no bootstrap past a terminal state; m = 1 is one-step TD), and the GP is shown the
 //! label of eq. 6/7, y = Q_pred(s_t, a_t) + α · (Q^m_t − Q_pred(s_t, a_t)).
 //!
-//! As the paper writes it (`paper-mc-gp-q`: m = 1, no forgetting, no replay) this does not
+//! As the paper writes it (preset `paper-mc-gp-q-as-written`: m = 1, no forgetting, no
+//! replay) this does not
 //! learn: every update shrinks the GP's posterior variance, so its effective learning rate
 //! falls like 1/N and it ends up averaging stale targets. Three additions, each an option
 //! here, make it learn (DESIGN.md §6):
@@ -70,7 +71,7 @@ pub enum Exploration {
 }
 
 /// Configuration of `gp-q`. The defaults are the best setting measured
-/// (`docs/mountain-car.md`); `paper-mc-gp-q` is the paper as written.
+/// (`docs/mountain-car.md`); `paper-mc-gp-q-as-written` is the paper as written.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
