@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::algorithm::{ActMode, Batching, LearnError, Learner};
 use crate::algorithms::reinforce::{
-    baselined_returns, check_env, policy_gradient, take_step, Baseline, GaussianPolicy,
+    baselined_returns, check_env, policy_gradient, take_step, Baseline, Features, GaussianPolicy,
     PolicyActor, PolicyConfig,
 };
 use crate::config::{check_positive, check_range, ConfigError};
@@ -146,6 +146,22 @@ impl Config {
         }
         for &l in &self.lengthscales {
             check_positive("algorithm.lengthscales", l)?;
+        }
+        // With [wrapped θ, ω, 1] features the input count is known without the
+        // environment (`new` checks the general case).
+        let time = usize::from(self.time_scale > 0.0);
+        if self.policy.features == Features::AngleVelocityBias
+            && self.lengthscales.len() != 3 + time
+        {
+            return Err(ConfigError::new(
+                "algorithm.lengthscales",
+                format!(
+                    "needs {} values (wrapped θ, ω, action{}), got {}",
+                    3 + time,
+                    if time == 1 { ", time" } else { "" },
+                    self.lengthscales.len()
+                ),
+            ));
         }
         check_positive("algorithm.signal_var", self.signal_var)?;
         check_positive("algorithm.noise_var", self.noise_var)?;
