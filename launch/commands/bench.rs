@@ -60,7 +60,7 @@ pub struct IpcArgs {
     #[arg(long, default_value_t = 20_000)]
     pub samples: usize,
     /// Microseconds every process polls before it sleeps on an event.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 20)]
     pub spin_us: u64,
 }
 
@@ -86,7 +86,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
 }
 
 /// The bench's own mountain-car run: tabular Q, evaluation kept tiny.
-const PRESET: &str = "[run]\nenv = \"mountain-car\"\nalgorithm = \"tabular-q\"\nseed = 1\n\
+const PRESET: &str =
+    "[run]\nenv = \"mountain-car\"\nalgorithm = \"tabular-q\"\nseed = 1\ncheckpoint_every = 0\n\
                       episodes = 1\n[evaluation]\nepisodes = 1\n";
 /// Mountain car's episodes last 200 steps while the table is still untrained.
 const EPISODE_STEPS: u64 = 200;
@@ -103,15 +104,24 @@ fn ipc(args: &IpcArgs) -> Result<()> {
     );
 
     println!("## Pipeline: env-steps/s, sim -> worker -> learner (tabular Q, mountain car)\n");
-    println!("| W | K | services | in-process | ratio |");
-    println!("|---|---|---|---|---|");
+    println!(
+        "Wall: env-steps per second, first to last metrics row. CPU: env-steps per CPU-second"
+    );
+    println!("summed over all processes of the run (robust to other load on the machine).\n");
+    println!("| W | K | services wall | in-process wall | ratio | services CPU | in-process CPU | ratio |");
+    println!("|---|---|---|---|---|---|---|---|");
     for &workers in &args.workers {
         let single = pipeline(args, &preset, workers, 1, true)?;
         for &envs in &args.envs {
             let multi = pipeline(args, &preset, workers, envs, false)?;
             println!(
-                "| {workers} | {envs} | {multi:.0} | {single:.0} | {:.2} |",
-                multi / single
+                "| {workers} | {envs} | {:.0} | {:.0} | {:.2} | {:.0} | {:.0} | {:.2} |",
+                multi.wall,
+                single.wall,
+                multi.wall / single.wall,
+                multi.cpu,
+                single.cpu,
+                multi.cpu / single.cpu
             );
         }
     }
@@ -152,16 +162,15 @@ fn ipc(args: &IpcArgs) -> Result<()> {
         episode.p99 / wake.p99
     );
 
-    println!("\n## Idle services: CPU over 2 s\n");
-    let (sim_cpu, worker_cpu) = idle_cpu(args, &preset)?;
-    println!(
-        "| simulator without requests | {:.2}% of a core |",
-        sim_cpu * 100.0
-    );
-    println!(
-        "| worker waiting for its first policy | {:.2}% of a core |",
-        worker_cpu * 100.0
-    );
+    println!("\n## Idle services: CPU over 2 s (/proc ticks: resolution 0.5%)\n");
+    let [sim_cpu, worker_cpu, learner_cpu] = idle_cpu(args, &preset)?;
+    for (what, cpu) in [
+        ("simulator without requests", sim_cpu),
+        ("worker waiting for its first policy", worker_cpu),
+        ("learner without episodes", learner_cpu),
+    ] {
+        println!("| {what} | {:.2}% of a core |", cpu * 100.0);
+    }
 
     let step = std::mem::size_of::<Step>();
     println!("\n## Bytes copied per episode, worker -> learner (200 steps, state dim 2)\n");
@@ -183,8 +192,23 @@ fn cores() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
-/// Steady-state env-steps/s of one run, between its first and last metrics rows.
-fn pipeline(args: &IpcArgs, preset: &str, workers: u32, envs: u32, inprocess: bool) -> Result<f64> {
+/// One pipeline measurement.
+struct Throughput {
+    /// Env-steps per second of wall-clock time, first to last metrics row.
+    wall: f64,
+    /// Env-steps per CPU-second summed over every process of the run (this one and its
+    /// reaped children): what the work costs, whatever else the machine is doing.
+    cpu: f64,
+}
+
+/// Throughput of one run of `workers` × `envs`, as services or in this process.
+fn pipeline(
+    args: &IpcArgs,
+    preset: &str,
+    workers: u32,
+    envs: u32,
+    inprocess: bool,
+) -> Result<Throughput> {
     // Enough episodes that every environment runs several of them.
     let episodes = (args.steps / EPISODE_STEPS).max(4 * u64::from(workers * envs));
     let overrides = Overrides {
@@ -198,12 +222,29 @@ fn pipeline(args: &IpcArgs, preset: &str, workers: u32, envs: u32, inprocess: bo
         "w{workers}-k{envs}-{}",
         if inprocess { "in" } else { "ipc" }
     ));
-    if inprocess {
-        crate::commands::run::run_inprocess(config, &out, false)?;
+    let cpu_before = cpu_of_self_and_children();
+    let summary = if inprocess {
+        crate::commands::run::run_inprocess(config, &out, false)?
     } else {
-        crate::supervisor_run::run_services(&config, &out, args.spin_us)?;
-    }
-    steady_rate(&out.join("metrics.csv"))
+        crate::supervisor_run::run_services(&config, &out, args.spin_us)?
+    };
+    let cpu = cpu_of_self_and_children() - cpu_before;
+    Ok(Throughput {
+        wall: steady_rate(&out.join("metrics.csv"))?,
+        cpu: summary.env_steps as f64 / cpu,
+    })
+}
+
+/// CPU seconds (user + system) of this process and of its reaped children.
+fn cpu_of_self_and_children() -> f64 {
+    let seconds = |who| {
+        // SAFETY: getrusage writes into the struct we own.
+        let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+        unsafe { libc::getrusage(who, &mut usage) };
+        let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+        tv(usage.ru_utime) + tv(usage.ru_stime)
+    };
+    seconds(libc::RUSAGE_SELF) + seconds(libc::RUSAGE_CHILDREN)
 }
 
 /// (env_steps, wall_s) of the first and the last row: the rate in between.
@@ -279,7 +320,7 @@ impl Bench {
             names,
             node,
             services,
-            children: Children::new(Duration::from_secs(1)),
+            children: Children::new(run, Duration::from_secs(1)),
             service_args,
         };
         Ok((bench, config))
@@ -294,8 +335,8 @@ impl Bench {
 impl Drop for Bench {
     fn drop(&mut self) {
         self.children.stop("");
-        self.services = None;
         let _ = wire_run::clean_dead_nodes(self.run);
+        self.services = None;
         let _ = wire_run::release_domain(self.run);
     }
 }
@@ -399,11 +440,32 @@ fn latency(args: &IpcArgs, preset: &str, bare: bool) -> Result<Percentiles> {
     Ok(percentiles(micros))
 }
 
-/// CPU fraction of a simulator without requests and a worker without a policy, over 2 s.
-fn idle_cpu(args: &IpcArgs, preset: &str) -> Result<(f64, f64)> {
+/// CPU fraction, over 2 s, of a simulator without requests, a worker without a policy,
+/// and then a learner without episodes (started after the worker measurement).
+fn idle_cpu(args: &IpcArgs, preset: &str) -> Result<[f64; 3]> {
+    let [sim, worker] = idle_cpu_of(
+        args,
+        preset,
+        &[("sim", "--worker", "0"), ("worker", "--worker", "0")],
+    )?;
+    let out = args
+        .scratch
+        .join("idle-learner")
+        .to_string_lossy()
+        .into_owned();
+    let [learner] = idle_cpu_of(args, preset, &[("learner", "--out", out.as_str())])?;
+    Ok([sim, worker, learner])
+}
+
+fn idle_cpu_of<const N: usize>(
+    args: &IpcArgs,
+    preset: &str,
+    services: &[(&str, &str, &str); N],
+) -> Result<[f64; N]> {
     let (mut bench, _) = Bench::new(args, preset, 1)?;
-    bench.spawn("sim", &["--worker".into(), "0".into()])?;
-    bench.spawn("worker", &["--worker".into(), "0".into()])?;
+    for (subcommand, flag, value) in services {
+        bench.spawn(subcommand, &[(*flag).into(), (*value).into()])?;
+    }
     std::thread::sleep(Duration::from_millis(500));
     let pids = bench.children.pids();
     let before: Vec<f64> = pids
@@ -416,8 +478,9 @@ fn idle_cpu(args: &IpcArgs, preset: &str) -> Result<(f64, f64)> {
         .iter()
         .map(|&p| cpu_seconds(p))
         .collect::<Result<_>>()?;
-    let fraction = |i: usize| (after[i] - before[i]) / window.as_secs_f64();
-    Ok((fraction(0), fraction(1)))
+    Ok(std::array::from_fn(|i| {
+        (after[i] - before[i]) / window.as_secs_f64()
+    }))
 }
 
 /// User + system CPU seconds of a process, from /proc.

@@ -69,6 +69,10 @@ pub const DEFAULT_REFACTOR_EVERY_PER_BASIS: u64 = 20;
 /// Default pruning tolerance as a fraction of the novelty tolerance.
 pub const DEFAULT_PRUNE_FRACTION: f64 = 0.1;
 
+/// Budgets up to this size get their matrices allocated in full at once (so growth
+/// never re-allocates); larger ones start here and double as the basis grows.
+pub(crate) const MAX_PREALLOCATED: usize = 1025;
+
 /// Reusable work vectors (not part of the state).
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Scratch {
@@ -154,7 +158,7 @@ impl<K: Kernel> OnlineGp<K> {
                 novelty_tol,
             } => (
                 // Room for one extra vector so growth never re-allocates.
-                max_basis.saturating_add(1).min(4096),
+                max_basis.saturating_add(1).min(MAX_PREALLOCATED),
                 novelty_tol * DEFAULT_PRUNE_FRACTION,
             ),
         };
@@ -302,8 +306,11 @@ impl<K: Kernel> OnlineGp<K> {
         }
         let m = self.basis_len();
         self.kernel_vector(x);
-        let Scratch { k, ck, .. } = &mut self.scratch;
-        self.c.mul_vec(k, ck);
+        let Scratch { k, ck, e, .. } = &mut self.scratch;
+        match self.sparsity {
+            Sparsity::Exact => self.c.mul_vec(k, ck),
+            Sparsity::Budget { .. } => SymMatrix::mul_vec_pair(&self.c, &self.q, k, ck, e),
+        }
         let mean = dot(&k[..m], &self.alpha);
         let latent_var = (kstar + dot(&k[..m], &ck[..m])).max(0.0);
         let denom = self.noise_var + latent_var;
@@ -315,8 +322,7 @@ impl<K: Kernel> OnlineGp<K> {
                 max_basis,
                 novelty_tol,
             } => {
-                let Scratch { k, e, .. } = &mut self.scratch;
-                self.q.mul_vec(k, e);
+                let Scratch { k, e, .. } = &self.scratch;
                 let gamma = kstar - dot(&k[..m], &e[..m]);
                 if gamma < novelty_tol * kstar {
                     self.reduced_update(q, r, gamma.max(0.0));
