@@ -38,7 +38,7 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use crate::algorithm::{ActMode, Actor, Batching, LearnError, Learner};
-use crate::config::{check_positive, check_range, ConfigError};
+use crate::config::{check_above_up_to, check_positive, check_range, ConfigError};
 use crate::discrete::{action_index, argmax};
 use crate::env::{ActionSpace, Environment, StepOutcome};
 use crate::episode::Episode;
@@ -144,7 +144,7 @@ impl Default for Config {
 
 impl Config {
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range("algorithm.discount", self.discount, f64::MIN_POSITIVE, 1.0)?;
+        check_above_up_to("algorithm.discount", self.discount, 0.0, 1.0)?;
         check_range(
             "algorithm.learning_rate",
             self.learning_rate,
