@@ -43,6 +43,21 @@ struct Reports {
 /// Run `config` as services, writing the run's files into `out`.
 pub fn run_services(config: &RunConfig, out: &Path, spin_us: u64) -> Result<Summary> {
     let run = RunId::fresh();
+    // What a launcher killed with SIGKILL left on this host (its services outlive it by
+    // at most the parent-death signal's delivery; their files stay until removed).
+    match wire_run::clean_stale_runs(run) {
+        Ok(cleaned) if !cleaned.is_empty() => eprintln!(
+            "removed the shared memory of {} dead run(s): {}",
+            cleaned.len(),
+            cleaned
+                .iter()
+                .map(|r| r.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        Ok(_) => {}
+        Err(err) => eprintln!("warning: could not check for dead runs' shared memory: {err}"),
+    }
     let result = supervise(config, out, run, spin_us);
     // Whatever happened, the children are gone now (supervise's guard reaped them):
     // remove what a killed one could not, then the run's own domain.

@@ -189,6 +189,66 @@ pub fn clean_dead_nodes(run: RunId) -> Result<usize, WireError> {
     Ok(cleaned)
 }
 
+/// Files younger than this are never treated as a dead run's: a launcher that has just
+/// created its domain may not have registered its node yet.
+const STALE_AFTER: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// Remove the files of other runs whose processes are all dead (a launcher killed with
+/// SIGKILL cannot clean up; the next launcher on the host does). A run with any node that
+/// is not provably dead, or with a file younger than two seconds, is left alone. Returns
+/// the runs cleaned.
+pub fn clean_stale_runs(except: RunId) -> Result<Vec<RunId>, WireError> {
+    let mut files = Vec::new();
+    collect_with_prefix(Path::new("/dev/shm"), "iox2_gprl", &mut files);
+    collect_with_prefix(Path::new("/tmp/iceoryx2"), "iox2_gprl", &mut files);
+    let mut runs: Vec<RunId> = files.iter().filter_map(|path| run_of_file(path)).collect();
+    runs.sort_by_key(|run| run.0);
+    runs.dedup();
+    let mut cleaned = Vec::new();
+    for run in runs.into_iter().filter(|&run| run != except) {
+        let files = leftover_files(run);
+        let young = files.iter().any(|path| {
+            std::fs::metadata(path)
+                .and_then(|m| m.modified())
+                .ok()
+                .and_then(|t| t.elapsed().ok())
+                .is_none_or(|age| age < STALE_AFTER)
+        });
+        if young || !all_nodes_dead(run)? {
+            continue;
+        }
+        clean_dead_nodes(run)?;
+        release_domain(run)?;
+        for path in leftover_files(run) {
+            // Directories of the run hold only its own files; what is gone already is fine.
+            let _ = std::fs::remove_file(&path).or_else(|_| std::fs::remove_dir_all(&path));
+        }
+        cleaned.push(run);
+    }
+    Ok(cleaned)
+}
+
+/// The run a file named `iox2_gprl<16 hex digits>_…` belongs to.
+fn run_of_file(path: &Path) -> Option<RunId> {
+    let name = path.file_name()?.to_str()?;
+    let digits = name.strip_prefix("iox2_gprl")?.get(..16)?;
+    name.get(9 + 16..)?.starts_with('_').then_some(())?;
+    digits.parse().ok()
+}
+
+fn all_nodes_dead(run: RunId) -> Result<bool, WireError> {
+    let config = config(run)?;
+    let mut all_dead = true;
+    Node::<ipc::Service>::list(&config, |state| {
+        if !matches!(state, NodeState::Dead(_)) {
+            all_dead = false;
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| WireError::ipc("list a run's nodes", e))?;
+    Ok(all_dead)
+}
+
 /// Remove the run's node counter (iceoryx2 keeps one persistent segment per domain, and
 /// the run's prefix makes a domain of its own). Call only after every process of the run
 /// has exited: the launcher does, after it has reaped its children.
