@@ -88,3 +88,44 @@ fn a_launcher_killed_with_sigkill_leaves_no_process_and_the_next_run_cleans_its_
     assert_eq!(leftover_files(dead), Vec::<std::path::PathBuf>::new());
     assert_eq!(count(&summary(&out), "gradient_steps"), 5);
 }
+
+#[test]
+fn configuration_errors_exit_2_naming_the_key_before_any_process_starts() {
+    let scratch = Scratch::new("config");
+    // Two workers, so a valid configuration would start services (no `--workers` flag:
+    // it would override the bad `--set`s).
+    let preset = scratch.preset(
+        "pole",
+        "[run]\nenv = \"pole\"\nalgorithm = \"reinforce\"\nseed = 11\nsteps = 5\nworkers = 2\n",
+    );
+    let bad = [
+        ("run.workers=0", "run.workers"),
+        ("run.nonsense=1", "run.nonsense"),
+        ("run.workers=abc", "run.workers"),
+        ("run.envs_per_worker=0", "run.envs_per_worker"),
+    ];
+    for (set, key) in bad {
+        let out = scratch.path(&format!("bad-{}", key.replace('.', "-")));
+        let launch = Launch::start(&preset, &out, &["--set", set]);
+        let (status, stderr) = launch.finish(Duration::from_secs(30));
+        assert_eq!(status.code(), Some(2), "--set {set}: {stderr}");
+        assert!(
+            stderr.contains(key),
+            "--set {set} does not name {key}: {stderr}"
+        );
+        // The output directory (with the run id and the config the services read) is
+        // made before any service starts: no directory, no service.
+        assert!(!out.exists(), "--set {set} created {}", out.display());
+        let out_text = out.to_string_lossy().into_owned();
+        let lingering: Vec<_> = std::fs::read_dir("/proc")
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter(|entry| {
+                std::fs::read(entry.path().join("cmdline"))
+                    .is_ok_and(|c| String::from_utf8_lossy(&c).contains(&out_text))
+            })
+            .collect();
+        assert!(lingering.is_empty(), "--set {set} left {lingering:?}");
+    }
+}
