@@ -53,6 +53,20 @@ pub enum LearnError {
     Model(#[source] Box<dyn std::error::Error + Send + Sync>),
 }
 
+/// The check every [`Learner::learn`] starts with: the whole batch is refused, before
+/// anything is learned from it, if one episode is malformed, has a non-finite number, or
+/// has another state dimension than `state_dim` (`None`: the learner takes any).
+pub fn check_batch(episodes: &[Episode], state_dim: Option<usize>) -> Result<(), LearnError> {
+    let fits = |e: &Episode| e.is_well_formed() && state_dim.is_none_or(|dim| dim == e.state_dim);
+    match episodes.iter().find(|e| !fits(e)) {
+        Some(bad) => Err(LearnError::MalformedEpisode {
+            worker: bad.worker,
+            index: bad.index,
+        }),
+        None => Ok(()),
+    }
+}
+
 /// The learning half of an algorithm: owns the model, consumes complete episodes.
 ///
 /// A learner is plain data as a whole (`Serialize + DeserializeOwned`): the learner
@@ -85,5 +99,33 @@ pub trait Learner: Serialize + DeserializeOwned {
     /// `max_a Q(s, a)` of a Q-learner, a critic's `V(s)`): what `gprl value-map` draws.
     fn state_value(&self, _state: &[f64]) -> Option<f64> {
         None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode(index: u64, start: &[f64]) -> Episode {
+        let mut episode = Episode::new(0, index, 0, start);
+        episode.push(1.0, -1.0, start);
+        episode
+    }
+
+    #[test]
+    fn a_batch_with_one_bad_episode_is_refused_whole() {
+        let good = [episode(0, &[0.0, 0.0]), episode(1, &[0.5, 0.1])];
+        assert!(check_batch(&good, Some(2)).is_ok());
+        assert!(check_batch(&good, None).is_ok());
+        assert!(matches!(
+            check_batch(&good, Some(3)),
+            Err(LearnError::MalformedEpisode { index: 0, .. })
+        ));
+        let mut bad = good.clone();
+        bad[1].rewards[0] = f64::NAN;
+        assert!(matches!(
+            check_batch(&bad, None),
+            Err(LearnError::MalformedEpisode { index: 1, .. })
+        ));
     }
 }

@@ -37,7 +37,7 @@ use rand::{Rng, RngCore};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::algorithm::{ActMode, Actor, Batching, LearnError, Learner};
+use crate::algorithm::{check_batch, ActMode, Actor, Batching, LearnError, Learner};
 use crate::config::{check_above_up_to, check_positive, check_range, ConfigError};
 use crate::discrete::{action_index, argmax};
 use crate::env::{ActionSpace, Environment, StepOutcome};
@@ -469,13 +469,8 @@ impl Learner for GpQ {
     }
 
     fn learn(&mut self, episodes: &[Episode], _rng: &mut dyn RngCore) -> Result<(), LearnError> {
+        check_batch(episodes, Some(self.model.bounds.len()))?;
         for episode in episodes {
-            if !episode.is_well_formed() || episode.state_dim != self.model.bounds.len() {
-                return Err(LearnError::MalformedEpisode {
-                    worker: episode.worker,
-                    index: episode.index,
-                });
-            }
             self.learn_episode(episode)
                 .map_err(|e| LearnError::Model(Box::new(e)))?;
         }

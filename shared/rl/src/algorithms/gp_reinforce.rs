@@ -28,7 +28,7 @@ use rand::seq::index::sample;
 use rand::RngCore;
 use serde::{Deserialize, Serialize};
 
-use crate::algorithm::{ActMode, Batching, LearnError, Learner};
+use crate::algorithm::{check_batch, ActMode, Batching, LearnError, Learner};
 use crate::algorithms::reinforce::{
     baselined_returns, check_env, policy_gradient, take_step, Baseline, Features, GaussianPolicy,
     PolicyActor, PolicyConfig,
@@ -483,12 +483,7 @@ impl Learner for GpReinforce {
     }
 
     fn learn(&mut self, episodes: &[Episode], rng: &mut dyn RngCore) -> Result<(), LearnError> {
-        if let Some(bad) = episodes.iter().find(|e| !e.is_well_formed()) {
-            return Err(LearnError::MalformedEpisode {
-                worker: bad.worker,
-                index: bad.index,
-            });
-        }
+        check_batch(episodes, None)?;
         let gradient = self.gradient(episodes, rng)?;
         self.steps += 1;
         take_step(&mut self.policy, &self.config.policy, gradient, self.steps);

@@ -16,7 +16,7 @@ use rand::RngCore;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::algorithm::{ActMode, Actor, Batching, LearnError, Learner};
+use crate::algorithm::{check_batch, ActMode, Actor, Batching, LearnError, Learner};
 use crate::config::{check_positive, check_range, ConfigError};
 use crate::env::{ActionSpace, Environment};
 use crate::envs::pole::wrapped_angle;
@@ -419,12 +419,7 @@ impl Learner for Reinforce {
     }
 
     fn learn(&mut self, episodes: &[Episode], _rng: &mut dyn RngCore) -> Result<(), LearnError> {
-        if let Some(bad) = episodes.iter().find(|e| !e.is_well_formed()) {
-            return Err(LearnError::MalformedEpisode {
-                worker: bad.worker,
-                index: bad.index,
-            });
-        }
+        check_batch(episodes, None)?;
         let gradient = self.gradient(episodes);
         self.steps += 1;
         take_step(&mut self.policy, &self.config.policy, gradient, self.steps);

@@ -18,7 +18,7 @@
 use rand::{Rng, RngCore};
 use serde::{Deserialize, Serialize};
 
-use crate::algorithm::{ActMode, Actor, Batching, LearnError, Learner};
+use crate::algorithm::{check_batch, ActMode, Actor, Batching, LearnError, Learner};
 use crate::config::{check_above_up_to, check_positive, check_range, ConfigError};
 use crate::discrete::{action_index, argmax};
 use crate::env::{ActionSpace, Environment, StepOutcome};
@@ -296,13 +296,8 @@ impl Learner for TabularQ {
     }
 
     fn learn(&mut self, episodes: &[Episode], _rng: &mut dyn RngCore) -> Result<(), LearnError> {
+        check_batch(episodes, Some(self.table.grid.cells.len()))?;
         for episode in episodes {
-            if !episode.is_well_formed() || episode.state_dim != self.table.grid.cells.len() {
-                return Err(LearnError::MalformedEpisode {
-                    worker: episode.worker,
-                    index: episode.index,
-                });
-            }
             for t in 0..episode.len() {
                 let last = t + 1 == episode.len();
                 let action = action_index(episode.actions[t], self.table.actions);
