@@ -7,6 +7,7 @@
 mod commands;
 mod config;
 mod exit;
+mod faults;
 mod output;
 mod plot;
 mod progress;

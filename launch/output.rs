@@ -53,10 +53,21 @@ pub struct Summary {
     pub basis_size: usize,
     /// Episodes an on-policy learner received for an older policy version and skipped.
     pub stale_episodes: u64,
-    /// Episodes refused at a boundary (malformed, non-finite, foreign run).
+    /// Episodes that were published but never learned from: refused at a boundary
+    /// (malformed, non-finite, foreign run) or lost with a killed learner.
     pub dropped_episodes: u64,
+    /// Worker pairs (a worker and its simulator) restarted because the worker died, and
+    /// because the simulator died: a pair is always replaced whole.
     pub worker_restarts: u64,
+    pub simulator_restarts: u64,
+    /// Learners restarted from the latest checkpoint after one died.
     pub learner_restarts: u64,
+    /// Complete episodes a worker did not publish because they were collected with a
+    /// policy version a restarted learner no longer had.
+    pub discarded_episodes: u64,
+    /// Published episodes no learner counted: they were in a killed learner's buffer, or
+    /// arrived after its last report.
+    pub lost_episodes: u64,
     /// Episodes the workers published, and the learner received (services only; the
     /// in-process loop hands every episode over directly and reports its count).
     pub episodes_published: u64,
@@ -96,7 +107,10 @@ impl Summary {
             stale_episodes: 0,
             dropped_episodes: 0,
             worker_restarts: 0,
+            simulator_restarts: 0,
             learner_restarts: 0,
+            discarded_episodes: 0,
+            lost_episodes: 0,
             episodes_published: last.episodes,
             episodes_received: last.episodes,
             duplicate_episodes: 0,
@@ -134,34 +148,21 @@ impl RunOutput {
     ) -> Result<Self> {
         write_file(&dir.join("config.toml"), config.to_toml()?)?;
         let metrics_path = dir.join("metrics.csv");
-        let old = fs::read_to_string(&metrics_path)
-            .with_context(|| format!("read {}", metrics_path.display()))?;
-        let step_of = |row: &str| {
-            row.split(',')
-                .next()
-                .and_then(|step| step.parse::<u64>().ok())
-        };
-        let mut kept = String::from(METRICS_HEADER);
-        for row in old
-            .lines()
-            .skip(1)
-            .filter(|row| step_of(row).is_some_and(|step| step <= updates))
-        {
-            kept.push('\n');
-            kept.push_str(row);
-        }
-        kept.push('\n');
-        write_file(&metrics_path, kept)?;
-        let file = OpenOptions::new()
-            .append(true)
-            .open(&metrics_path)
-            .with_context(|| format!("open {}", metrics_path.display()))?;
+        let metrics = reopen_metrics_up_to(&metrics_path, updates)?;
         Ok(Self {
             dir: dir.to_owned(),
-            metrics: BufWriter::new(file),
+            metrics,
             started: Instant::now(),
             earlier_wall_s,
         })
+    }
+
+    /// Forget the metrics rows after update `updates`: the learner restarted from the
+    /// checkpoint of that update and reports the later ones again.
+    pub fn rewind(&mut self, updates: u64) -> Result<()> {
+        self.metrics.flush().context("write metrics.csv")?;
+        self.metrics = reopen_metrics_up_to(&self.dir.join("metrics.csv"), updates)?;
+        Ok(())
     }
 
     /// The run's wall clock in seconds (across resumed segments).
@@ -206,6 +207,33 @@ impl RunOutput {
             serde_json::to_string(parameters)? + "\n",
         )
     }
+}
+
+/// Keep the header and the rows of `metrics.csv` up to update `updates`, and open the
+/// file for appending after them.
+fn reopen_metrics_up_to(path: &Path, updates: u64) -> Result<BufWriter<File>> {
+    let old = fs::read_to_string(path).with_context(|| format!("read {}", path.display()))?;
+    let step_of = |row: &str| {
+        row.split(',')
+            .next()
+            .and_then(|step| step.parse::<u64>().ok())
+    };
+    let mut kept = String::from(METRICS_HEADER);
+    for row in old
+        .lines()
+        .skip(1)
+        .filter(|row| step_of(row).is_some_and(|step| step <= updates))
+    {
+        kept.push('\n');
+        kept.push_str(row);
+    }
+    kept.push('\n');
+    write_file(path, kept)?;
+    let file = OpenOptions::new()
+        .append(true)
+        .open(path)
+        .with_context(|| format!("open {}", path.display()))?;
+    Ok(BufWriter::new(file))
 }
 
 fn write_file(path: &Path, contents: String) -> Result<()> {

@@ -7,12 +7,13 @@
 //! the learner can count everything they sent). Each child also asks the kernel for
 //! SIGTERM when the launcher dies (`PR_SET_PDEATHSIG`), so none outlives a killed launcher.
 
+use std::fmt::Display;
 use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus};
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::Args;
 use gprl_wire::RunId;
 
@@ -58,21 +59,27 @@ impl ServiceArgs {
 }
 
 /// One running service process.
-struct Service {
-    role: String,
+struct Service<R> {
+    role: R,
     child: Child,
-    exited: Option<ExitStatus>,
 }
 
-/// The children of one run.
-pub struct Children {
+/// A child that exited.
+#[derive(Debug)]
+pub struct Exit<R> {
+    pub role: R,
+    pub status: ExitStatus,
+}
+
+/// The children of one run, each known by its role `R` (what it is to the caller).
+pub struct Children<R: Display = String> {
     run: RunId,
-    services: Vec<Service>,
+    services: Vec<Service<R>>,
     /// How long a child gets to stop after SIGTERM before it is killed.
     grace: Duration,
 }
 
-impl Children {
+impl<R: Display> Children<R> {
     pub fn new(run: RunId, grace: Duration) -> Self {
         Self {
             run,
@@ -85,7 +92,7 @@ impl Children {
     /// (`subcommand` may be several words, e.g. `bench helper`).
     pub fn spawn(
         &mut self,
-        role: &str,
+        role: R,
         subcommand: &str,
         service: &ServiceArgs,
         extra: &[String],
@@ -115,45 +122,45 @@ impl Children {
         let child = command
             .spawn()
             .with_context(|| format!("start the {role}"))?;
-        self.services.push(Service {
-            role: role.to_owned(),
-            child,
-            exited: None,
-        });
+        self.services.push(Service { role, child });
         Ok(())
     }
 
-    /// Reap children that exited; fail naming the first one that did (in a running run,
-    /// every exit is unexpected).
-    pub fn check(&mut self) -> Result<()> {
-        for service in &mut self.services {
-            if service.exited.is_none() {
-                service.exited = service
-                    .child
-                    .try_wait()
-                    .with_context(|| format!("wait for the {}", service.role))?;
-                if let Some(status) = service.exited {
-                    bail!(
-                        "the {} exited unexpectedly ({status}); the run is stopped",
-                        service.role
-                    );
-                }
+    /// Reap the children that exited since the last look; they are no longer children.
+    pub fn reap(&mut self) -> Result<Vec<Exit<R>>> {
+        let mut exits = Vec::new();
+        let mut index = 0;
+        while index < self.services.len() {
+            let service = &mut self.services[index];
+            let waited = service.child.try_wait();
+            match waited.with_context(|| format!("wait for the {}", service.role))? {
+                Some(status) => exits.push(Exit {
+                    role: self.services.remove(index).role,
+                    status,
+                }),
+                None => index += 1,
             }
         }
-        Ok(())
+        Ok(exits)
     }
 
-    /// Stop the children whose role starts with `prefix` (all for ""): SIGTERM, wait up
-    /// to the grace period, then SIGKILL; every one is reaped. Returns the roles that did
-    /// not exit cleanly.
-    pub fn stop(&mut self, prefix: &str) -> Vec<String> {
-        let chosen = |s: &Service| s.role.starts_with(prefix) && s.exited.is_none();
-        for service in self.services.iter().filter(|s| chosen(s)) {
+    /// Stop every child.
+    pub fn stop_all(&mut self) -> Vec<String> {
+        self.stop_where(|_| true)
+    }
+
+    /// Stop the children whose role `chosen` picks: SIGTERM, wait up to the grace period,
+    /// then SIGKILL; every one is reaped. Returns the ones that did not exit cleanly.
+    pub fn stop_where(&mut self, chosen: impl Fn(&R) -> bool) -> Vec<String> {
+        let (stopping, staying): (Vec<_>, Vec<_>) =
+            self.services.drain(..).partition(|s| chosen(&s.role));
+        self.services = staying;
+        for service in &stopping {
             signal(&service.child, libc::SIGTERM);
         }
         let deadline = Instant::now() + self.grace;
         let mut unclean = Vec::new();
-        for service in self.services.iter_mut().filter(|s| chosen(s)) {
+        for mut service in stopping {
             let status = loop {
                 match service.child.try_wait() {
                     Ok(Some(status)) => break Some(status),
@@ -173,25 +180,22 @@ impl Children {
                     status.map_or("lost".into(), |s| s.to_string())
                 ));
             }
-            service.exited = status.or(Some(ExitStatus::default()));
         }
         unclean
     }
-}
 
-impl Children {
-    /// The process ids of the children, in the order they were started.
+    /// The process ids of the running children, in the order they were started.
     pub fn pids(&self) -> Vec<u32> {
         self.services.iter().map(|s| s.child.id()).collect()
     }
 }
 
-impl Drop for Children {
+impl<R: Display> Drop for Children<R> {
     /// Nothing outlives the launcher, whatever path it leaves by; and what a killed child
     /// could not remove is removed here, while the launcher still holds the services
     /// (declare `Children` after the services, so it is dropped first).
     fn drop(&mut self) {
-        self.stop("");
+        self.stop_all();
         if let Err(err) = gprl_wire::run::clean_dead_nodes(self.run) {
             eprintln!("warning: could not clean up after dead services: {err}");
         }

@@ -226,7 +226,7 @@ fn pipeline(
     let summary = if inprocess {
         crate::commands::run::run_inprocess(config, &out, false)?
     } else {
-        crate::supervisor_run::run_services(&config, &out, args.spin_us)?
+        crate::supervisor_run::run_services(&config, &out, args.spin_us, false)?
     };
     let cpu = cpu_of_self_and_children() - cpu_before;
     Ok(Throughput {
@@ -328,13 +328,13 @@ impl Bench {
 
     fn spawn(&mut self, subcommand: &str, extra: &[String]) -> Result<()> {
         self.children
-            .spawn(subcommand, subcommand, &self.service_args, extra)
+            .spawn(subcommand.to_owned(), subcommand, &self.service_args, extra)
     }
 }
 
 impl Drop for Bench {
     fn drop(&mut self) {
-        self.children.stop("");
+        self.children.stop_all();
         let _ = wire_run::clean_dead_nodes(self.run);
         self.services = None;
         let _ = wire_run::release_domain(self.run);

@@ -1,29 +1,42 @@
 //! `gprl learner` (started by the launcher): the learner service. When the run's target
-//! is reached it evaluates the greedy policy and writes `parameters.json`.
+//! is reached it evaluates the greedy policy and writes `parameters.json`. With
+//! `--resume` it starts from the run's checkpoint (a replacement for a learner that died,
+//! or `gprl run --resume`).
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use gprl_learner::{FinalEvaluation, LearnerError, LearnerOptions};
+use gprl_learner::{Checkpoints, FinalEvaluation, LearnerError, LearnerOptions, ResumedFrom};
 use gprl_rl::algorithm::Learner;
 use gprl_rl::algorithms::LearnerVisitor;
 use gprl_rl::evaluation::evaluate;
 use gprl_rl::inprocess::UpdateStats;
+use gprl_wire::checkpoint::{self, LearnerCheckpoint};
 
 use crate::config::RunConfig;
+use crate::faults;
+use crate::output::CHECKPOINT_FILE;
 use crate::supervisor::ServiceArgs;
 
 #[derive(Args)]
 pub struct LearnerArgs {
     #[command(flatten)]
     pub service: ServiceArgs,
-    /// The run's output directory (`parameters.json` goes there).
+    /// The run's output directory (`parameters.json` and `checkpoint.bin` go there).
     #[arg(long)]
     pub out: PathBuf,
+    /// Start from the checkpoint in the output directory.
+    #[arg(long)]
+    pub resume: bool,
+    /// The preset the run started from, recorded in checkpoints (the configuration file
+    /// the service reads is the run's resolved `config.toml`).
+    #[arg(long)]
+    pub preset: Option<String>,
 }
 
 pub fn run(args: LearnerArgs) -> Result<()> {
+    faults::crash_if_switched_on("learner");
     let config = args.service.resolved_config()?;
     let probe = config.env.build(None);
     let options = LearnerOptions {
@@ -33,6 +46,12 @@ pub fn run(args: LearnerArgs) -> Result<()> {
         target: config.target(),
         deterministic: config.run.deterministic,
         spin: args.service.spin(),
+        resumed: None,
+        checkpoints: Checkpoints {
+            path: args.out.join(CHECKPOINT_FILE),
+            every: config.run.checkpoint_every,
+            preset: args.preset.clone().unwrap_or_else(|| config.preset.clone()),
+        },
     };
     config
         .algorithm
@@ -42,6 +61,7 @@ pub fn run(args: LearnerArgs) -> Result<()> {
                 config: &config,
                 options,
                 out: args.out,
+                resume: args.resume,
             },
         )
         .context("build the learner")??;
@@ -52,17 +72,29 @@ struct Learn<'a> {
     config: &'a RunConfig,
     options: LearnerOptions,
     out: PathBuf,
+    resume: bool,
 }
 
 impl LearnerVisitor for Learn<'_> {
     type Output = Result<UpdateStats, LearnerError>;
 
-    fn visit<L: Learner + Send + 'static>(self, mut learner: L) -> Self::Output {
+    fn visit<L: Learner + Send + 'static>(self, fresh: L) -> Self::Output {
         let Self {
             config,
-            options,
+            mut options,
             out,
+            resume,
         } = self;
+        let mut learner = if resume {
+            let restored: LearnerCheckpoint<L> = checkpoint::load(&options.checkpoints.path)?;
+            options.resumed = Some(ResumedFrom {
+                stats: restored.stats,
+                wall_s: restored.wall_s,
+            });
+            restored.learner
+        } else {
+            fresh
+        };
         gprl_learner::learn(&mut learner, options, |learner| {
             let mut eval_env = config.env.build(config.evaluation.max_steps);
             let eval = evaluate(learner, eval_env.as_mut(), config.evaluation.episodes);

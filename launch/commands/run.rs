@@ -97,6 +97,10 @@ pub fn run(args: RunArgs) -> Result<()> {
                     checkpoint.display()
                 )));
             }
+            // A truncated, corrupted or incompatible checkpoint is bad input: refused
+            // before anything runs, the file left as it is.
+            checkpoint::load_counters(&checkpoint)
+                .map_err(|err| bad_input(format!("--resume {}: {err}", dir.display())))?;
             let config = config::resolve(
                 &dir.join("config.toml").to_string_lossy(),
                 &args.overrides(),
@@ -107,12 +111,8 @@ pub fn run(args: RunArgs) -> Result<()> {
     };
     let summary = if args.inprocess {
         run_inprocess(config, &out, resume)?
-    } else if resume {
-        return Err(bad_input(
-            "--resume needs --inprocess: the services do not resume from checkpoints yet",
-        ));
     } else {
-        crate::supervisor_run::run_services(&config, &out, args.spin_us)?
+        crate::supervisor_run::run_services(&config, &out, args.spin_us, resume)?
     };
     println!(
         "{}: {} episodes, {} steps, eval mean return {:.2}, eval mean steps {:.1} -> {}",

@@ -4,12 +4,8 @@ use anyhow::Result;
 use clap::Args;
 use gprl_sim::SimOptions;
 
+use crate::faults;
 use crate::supervisor::ServiceArgs;
-
-/// Test-only fault switch: with `GPRL_FAULT_NAN_EVERY=N` (N ≥ 1) in the environment of
-/// `gprl run`, every simulator reports a NaN reward for every N-th step it takes, so the
-/// tests can check that such episodes are refused and counted, never learned from.
-pub const FAULT_NAN_EVERY: &str = "GPRL_FAULT_NAN_EVERY";
 
 #[derive(Args)]
 pub struct SimArgs {
@@ -18,9 +14,13 @@ pub struct SimArgs {
     /// The worker this simulator serves.
     #[arg(long)]
     pub worker: u32,
+    /// The index of the first episode to start (a replacement continues the numbering).
+    #[arg(long, default_value_t = 0)]
+    pub first_episode: u64,
 }
 
 pub fn run(args: SimArgs) -> Result<()> {
+    faults::crash_if_switched_on("sim");
     let config = args.service.resolved_config()?;
     let envs = (0..config.run.envs_per_worker)
         .map(|_| config.env.build(None))
@@ -29,19 +29,10 @@ pub fn run(args: SimArgs) -> Result<()> {
         run: args.service.run()?,
         worker: args.worker,
         seed: config.run.seed,
+        first_episode: args.first_episode,
         spin: args.service.spin(),
-        nan_reward_every: nan_fault()?,
+        nan_reward_every: faults::nan_every()?,
     };
     gprl_sim::serve(envs, options)?;
     Ok(())
-}
-
-fn nan_fault() -> Result<Option<u64>> {
-    let Ok(text) = std::env::var(FAULT_NAN_EVERY) else {
-        return Ok(None);
-    };
-    match text.parse::<u64>() {
-        Ok(n) if n >= 1 => Ok(Some(n)),
-        _ => anyhow::bail!("{FAULT_NAN_EVERY}={text}: expected a whole number of steps >= 1"),
-    }
 }

@@ -7,6 +7,7 @@ use gprl_rl::algorithms::LearnerVisitor;
 use gprl_rl::schedule::Schedule;
 use gprl_worker::{WorkerError, WorkerOptions, WorkerStats};
 
+use crate::faults;
 use crate::supervisor::ServiceArgs;
 
 #[derive(Args)]
@@ -19,6 +20,7 @@ pub struct WorkerArgs {
 }
 
 pub fn run(args: WorkerArgs) -> Result<()> {
+    faults::crash_if_switched_on("worker");
     let config = args.service.resolved_config()?;
     let probe = config.env.build(None);
     let options = WorkerOptions {

@@ -12,14 +12,19 @@
 //!   evaluation when the target is reached, and a `Closing` report with its final counts
 //!   when it is stopped (it keeps counting arrivals until then, so the launcher can check
 //!   that nothing was lost).
+//! - It checkpoints every N updates and when it is stopped, atomically (see
+//!   `gprl_wire::checkpoint`); a learner started from a checkpoint continues its version
+//!   numbering, so a killed learner's replacement picks up where the checkpoint stands.
 
 use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use gprl_rl::inprocess::{Target, UpdateStats};
 use gprl_rl::schedule::Schedule;
 use gprl_rl::seeding::{self, Stream};
 use gprl_rl::{Episode, LearnError, Learner};
+use gprl_wire::checkpoint::{self, LearnerCheckpoint};
 use gprl_wire::codec::{encode_snapshot, read_episode};
 use gprl_wire::messages::{LearnerReport, ReportKind, SnapshotHeader};
 use gprl_wire::{channels, run, Access, RunId, Sender, ServiceNames, WireError};
@@ -27,7 +32,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 
 /// How the learner is set up.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub struct LearnerOptions {
     pub run: RunId,
     pub workers: u32,
@@ -36,6 +41,27 @@ pub struct LearnerOptions {
     pub deterministic: bool,
     /// How long to poll for episodes before sleeping on the event service.
     pub spin: Duration,
+    /// The counters of the checkpoint the learner was restored from (`None`: a fresh start).
+    pub resumed: Option<ResumedFrom>,
+    pub checkpoints: Checkpoints,
+}
+
+/// Where a restored learner stands.
+#[derive(Clone, Debug)]
+pub struct ResumedFrom {
+    pub stats: UpdateStats,
+    /// Wall-clock seconds of the run before the checkpoint.
+    pub wall_s: f64,
+}
+
+/// When and where the learner checkpoints.
+#[derive(Clone, Debug)]
+pub struct Checkpoints {
+    pub path: PathBuf,
+    /// Every this many updates (0: only when stopped).
+    pub every: u64,
+    /// The run's preset, recorded in each checkpoint.
+    pub preset: String,
 }
 
 /// The greedy evaluation of the final policy, from the caller's `finish` callback.
@@ -51,6 +77,8 @@ pub enum LearnerError {
     Wire(#[from] WireError),
     #[error("the learner refused an update: {0}")]
     Learn(#[from] LearnError),
+    #[error(transparent)]
+    Checkpoint(#[from] gprl_wire::checkpoint::CheckpointError),
 }
 
 /// How often the learner looks after its snapshot readers when nothing arrives: a reader
@@ -118,7 +146,7 @@ pub fn learn<L: Learner>(
     let reports = channels::learner_reports(&node, &names, Access::Open)?.sender(1)?;
     let first = encode_snapshot(&learner.snapshot())?;
     let snapshots = channels::snapshots(&node, &names, Access::Open)?.sender(first.len())?;
-    publish_snapshot(&snapshots, options.run, 0, &first)?;
+    publish_snapshot(&snapshots, options.run, version_of(&options), &first)?;
 
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
@@ -129,6 +157,20 @@ pub fn learn<L: Learner>(
     let _housekeeping = waitset
         .attach_interval(HOUSEKEEPING)
         .map_err(|e| WireError::ipc("attach an interval", e))?;
+
+    let earlier_wall_s = options.resumed.as_ref().map_or(0.0, |r| r.wall_s);
+    let save_checkpoint = |learner: &L, stats: &UpdateStats| {
+        let state = LearnerCheckpoint {
+            preset: options.checkpoints.preset.clone(),
+            stats: stats.clone(),
+            wall_s: earlier_wall_s + started.elapsed().as_secs_f64(),
+            learner,
+        };
+        // A failed checkpoint costs only what a later crash would lose: say so, go on.
+        if let Err(err) = checkpoint::save(&options.checkpoints.path, &state) {
+            eprintln!("learner: could not checkpoint: {err}");
+        }
+    };
 
     let batching = learner.batching();
     let mut queue = if options.deterministic {
@@ -141,9 +183,23 @@ pub fn learn<L: Learner>(
     };
     let mut seen = HashSet::new();
     let mut counts = Counts::default();
-    let mut stats: Option<UpdateStats> = None;
+    let mut stats: Option<UpdateStats> = options.resumed.as_ref().map(|r| r.stats.clone());
+    let mut checkpointed = stats.as_ref().map(|s| s.updates);
     let mut finish = Some(finish);
-    let mut version = 0u64;
+    let mut version = version_of(&options);
+    if let Some(current) = stats.as_ref().filter(|s| s.reached(options.target)) {
+        // Restored after the target was reached: only the evaluation is left to do.
+        if let Some(finish) = finish.take() {
+            publish_finished(
+                &reports,
+                &options,
+                current,
+                &counts,
+                started,
+                finish(learner),
+            )?;
+        }
+    }
     for turn in 1u64.. {
         if run::stop_requested_every(&node, turn) {
             break;
@@ -233,22 +289,26 @@ pub fn learn<L: Learner>(
                     waiting.clear();
                 }
             }
+            if options.checkpoints.every > 0 && version % options.checkpoints.every == 0 {
+                save_checkpoint(learner, &current);
+                checkpointed = Some(version);
+            }
             let reached = current.reached(options.target);
             stats = Some(current);
             if reached {
                 if let (Some(finish), Some(current)) = (finish.take(), stats.as_ref()) {
                     let evaluation = finish(learner);
-                    let mut last =
-                        report(&options, current, &counts, started, ReportKind::Finished);
-                    last.eval_mean_return = evaluation.mean_return;
-                    last.eval_mean_steps = evaluation.mean_steps;
-                    publish_report(&reports, last)?;
+                    publish_finished(&reports, &options, current, &counts, started, evaluation)?;
                 }
             }
         }
     }
 
-    // Stopped: count what is still in the buffer, then say goodbye with the final counts.
+    // Stopped: keep what was learned since the last checkpoint, count what is still in the
+    // buffer, then say goodbye with the final counts.
+    if let Some(current) = stats.as_ref().filter(|s| checkpointed != Some(s.updates)) {
+        save_checkpoint(learner, current);
+    }
     while let Some(_sample) = episodes.receive()? {
         counts.received += 1;
     }
@@ -265,6 +325,25 @@ pub fn learn<L: Learner>(
         report(&options, &current, &counts, started, ReportKind::Closing),
     )?;
     Ok(current)
+}
+
+/// The version of the first snapshot: the checkpoint's, or 0.
+fn version_of(options: &LearnerOptions) -> u64 {
+    options.resumed.as_ref().map_or(0, |r| r.stats.updates)
+}
+
+fn publish_finished(
+    reports: &Sender<LearnerReport, ()>,
+    options: &LearnerOptions,
+    stats: &UpdateStats,
+    counts: &Counts,
+    started: Instant,
+    evaluation: FinalEvaluation,
+) -> Result<(), WireError> {
+    let mut last = report(options, stats, counts, started, ReportKind::Finished);
+    last.eval_mean_return = evaluation.mean_return;
+    last.eval_mean_steps = evaluation.mean_steps;
+    publish_report(reports, last)
 }
 
 fn publish_snapshot(

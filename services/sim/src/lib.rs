@@ -1,13 +1,18 @@
 //! The simulator service: hosts a batch of K environments for one worker and steps them
 //! on request. It knows nothing of policies.
 //!
+//! A request whose header names another run (a stray process of an earlier run) is
+//! refused with a logged reason and not answered; the simulator goes on serving its own.
+//!
 //! Each request carries one command per environment (step with this action, or hold);
 //! the response carries each environment's state, reward and ending flags. When a step
 //! ends an episode the simulator resets that environment at once and reports the new
 //! start state with the new episode's index among the worker's episodes: the simulator
 //! numbers its worker's episodes 0, 1, 2, … in the order they start, and draws every start
 //! state from `seeding::rng(seed, Stream::Reset, worker, index)`, exactly as the in-process
-//! loop does, so the start states do not depend on which process runs the episode.
+//! loop does, so the start states do not depend on which process runs the episode. A
+//! simulator that replaces a dead one starts numbering where the launcher tells it
+//! (`first_episode`), so no index is used twice.
 
 use std::time::Duration;
 
@@ -24,6 +29,8 @@ pub struct SimOptions {
     pub worker: u32,
     /// The run seed (start states derive from it).
     pub seed: u64,
+    /// The index of the first episode this simulator starts.
+    pub first_episode: u64,
     /// How long to poll for the next request before sleeping on the event service.
     pub spin: Duration,
     /// Test-only fault: report a NaN reward for every `n`-th environment step (counted
@@ -37,6 +44,8 @@ pub struct SimStats {
     pub requests: u64,
     pub env_steps: u64,
     pub episodes_started: u64,
+    /// Requests refused because their header named another run.
+    pub refused_requests: u64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -45,8 +54,6 @@ pub enum SimError {
     Wire(#[from] WireError),
     #[error("a request for {got} environments reached a simulator of {expected}")]
     WrongBatch { expected: usize, got: usize },
-    #[error("a request of run {got:016x} reached a simulator of run {expected:016x}")]
-    WrongRun { expected: u64, got: u64 },
     #[error(
         "the environment's state has {0} components, the wire carries at most {MAX_STATE_DIM}"
     )]
@@ -91,10 +98,12 @@ pub fn serve(envs: Vec<Box<dyn Environment>>, options: SimOptions) -> Result<Sim
             served = true;
             let header = *request.user_header();
             if header.run_id != options.run.0 {
-                return Err(SimError::WrongRun {
-                    expected: options.run.0,
-                    got: header.run_id,
-                });
+                stats.refused_requests += 1;
+                eprintln!(
+                    "sim {}: refused request {} of run {:016x} (this is run {})",
+                    options.worker, header.sequence, header.run_id, options.run
+                );
+                continue;
             }
             if request.payload().len() != slots.len() {
                 return Err(SimError::WrongBatch {
@@ -166,7 +175,7 @@ fn serve_one(
     }
     report.state = wire_state(slot.env.state());
     if !slot.started {
-        let index = stats.episodes_started;
+        let index = options.first_episode + stats.episodes_started;
         let mut reset_rng = seeding::rng(options.seed, Stream::Reset, options.worker, index);
         slot.env.reset(&mut reset_rng);
         slot.started = true;

@@ -11,6 +11,12 @@
 //! Every episode is acted exactly as the in-process loop acts it: an actor built from the
 //! snapshot with `ActMode::Explore`, drawing from `seeding::rng(seed, Stream::Act, worker,
 //! index)`, observing every transition.
+//!
+//! When the learner is gone (killed, and not yet replaced), a finished episode waits in
+//! the worker until a learner subscribes again: it is never sent into the void. A learner
+//! that restarts from a checkpoint publishes an older version than the worker holds; an
+//! episode collected with a version newer than the latest snapshot belongs to a future the
+//! learner lost, and is discarded (counted) instead of published.
 
 use std::time::Duration;
 
@@ -48,6 +54,8 @@ pub struct WorkerOptions {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct WorkerStats {
     pub published: u64,
+    /// Complete episodes of a policy version the restarted learner no longer has.
+    pub discarded: u64,
     pub env_steps: u64,
     pub requests: u64,
 }
@@ -103,8 +111,8 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
     let requests = requests_channel.sender(options.envs)?;
     let responses =
         channels::sim_responses(&node, &names, options.worker, Access::Open)?.receiver()?;
-    let episodes =
-        channels::episodes(&node, &names, Access::Open)?.sender(options.max_episode_steps + 1)?;
+    let episode_channel = channels::episodes(&node, &names, Access::Open)?;
+    let episodes = episode_channel.sender(options.max_episode_steps + 1)?;
     let snapshots = channels::snapshots(&node, &names, Access::Open)?.receiver()?;
     let reports = channels::worker_reports(&node, &names, Access::Open)?.sender(1)?;
     let mut stats = WorkerStats::default();
@@ -157,6 +165,14 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
         }
         for (env, (slot, report)) in slots.iter_mut().zip(response.payload()).enumerate() {
             if let Some(finished) = fold_report(slot, report, &options, env)? {
+                if finished.policy_version > policy.version {
+                    stats.discarded += 1;
+                    publish_report(&reports, &options, &stats, false)?;
+                    continue;
+                }
+                if !wait_for_learner(&node, &episode_channel)? {
+                    break 'turns;
+                }
                 match publish_episode(&episodes, &finished, &options) {
                     Ok(()) => {}
                     // A stop request cut short the wait for room at the learner: the
@@ -177,6 +193,21 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
     }
     publish_report(&reports, &options, &stats, true)?;
     Ok(stats)
+}
+
+/// Block until a learner subscribes to the episodes (at once, unless it died and its
+/// replacement is starting); `false` when a stop request comes first.
+fn wait_for_learner(
+    node: &Node<Ipc>,
+    episodes: &channels::EpisodeChannel,
+) -> Result<bool, WorkerError> {
+    while episodes.subscribers() == 0 {
+        if run::stop_requested(node) {
+            return Ok(false);
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    Ok(true)
 }
 
 /// Block until the first snapshot arrives (`None` when a stop request comes first).
@@ -209,6 +240,14 @@ fn latest_snapshot<L: Learner>(
                 version: header.version,
                 snapshot: decode_snapshot(sample.payload())?,
             });
+        } else {
+            eprintln!(
+                "worker: refused snapshot version {} of run {:016x} ({} bytes, header says {})",
+                header.version,
+                header.run_id,
+                sample.payload().len(),
+                header.len
+            );
         }
     }
     Ok(newest)
@@ -399,6 +438,7 @@ fn publish_report(
         closing: u8::from(closing),
         published: stats.published,
         env_steps: stats.env_steps,
+        discarded: stats.discarded,
     };
     reports
         .publisher

@@ -49,6 +49,14 @@ impl Schedule {
         index * u64::from(self.workers) + u64::from(worker)
     }
 
+    /// The first episode of `worker` that update `u` or a later one consumes: where a
+    /// worker's episode numbering restarts when a run continues after update `u - 1`.
+    pub fn first_index(&self, worker: u32, u: u64) -> u64 {
+        let first_global = u * self.episodes_per_update as u64;
+        let w = u64::from(self.workers);
+        first_global.saturating_sub(u64::from(worker)).div_ceil(w)
+    }
+
     /// The slots consumed by update `u`, in the order the learner consumes them.
     pub fn update(&self, u: u64) -> impl Iterator<Item = Slot> + '_ {
         let e = self.episodes_per_update as u64;
@@ -59,6 +67,24 @@ impl Schedule {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn first_index_is_each_workers_first_episode_of_an_update_or_later() {
+        for (workers, per_update) in [(1, 1), (2, 4), (3, 4), (4, 3), (5, 2)] {
+            let schedule = Schedule::new(workers, per_update);
+            for u in 0..12 {
+                for w in 0..workers {
+                    let first = schedule.first_index(w, u);
+                    let version = |i: u64| schedule.slot(schedule.global(w, i)).policy_version;
+                    assert!(
+                        version(first) >= u,
+                        "W={workers} E={per_update} u={u} w={w}"
+                    );
+                    assert!(first == 0 || version(first - 1) < u);
+                }
+            }
+        }
+    }
 
     #[test]
     fn every_episode_is_scheduled_once_in_version_order() {

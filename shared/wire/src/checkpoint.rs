@@ -80,6 +80,36 @@ pub fn encode<T: Serialize>(state: &T) -> Result<Vec<u8>, bincode::error::Encode
 
 /// Decode the bytes of a checkpoint file; `path` only names the file in errors.
 pub fn decode<T: DeserializeOwned>(bytes: &[u8], path: &Path) -> Result<T, CheckpointError> {
+    let body = verified_body(bytes, path)?;
+    let (state, used) = decode_prefix(body, path)?;
+    if used != body.len() {
+        return Err(CheckpointError::Decode {
+            path: path.to_owned(),
+            reason: format!("{} trailing bytes after the state", body.len() - used),
+        });
+    }
+    Ok(state)
+}
+
+/// The counters at the front of a [`LearnerCheckpoint`], read without knowing the
+/// learner's type: whoever supervises a run learns where its checkpoint stands.
+#[derive(Clone, Debug, Deserialize)]
+pub struct CheckpointCounters {
+    pub preset: String,
+    pub stats: UpdateStats,
+    pub wall_s: f64,
+}
+
+/// Read and verify the checkpoint at `path` (the whole file is checked), and decode only
+/// its counters.
+pub fn load_counters(path: &Path) -> Result<CheckpointCounters, CheckpointError> {
+    let bytes = fs::read(path).map_err(io_error(path))?;
+    let body = verified_body(&bytes, path)?;
+    Ok(decode_prefix(body, path)?.0)
+}
+
+/// The body of a checkpoint file, after its header and checksum were verified.
+fn verified_body<'a>(bytes: &'a [u8], path: &Path) -> Result<&'a [u8], CheckpointError> {
     let path_buf = || path.to_owned();
     if bytes.len() < HEADER_LEN || &bytes[..8] != MAGIC {
         return if bytes.len() < HEADER_LEN && MAGIC.starts_with(&bytes[..bytes.len().min(8)]) {
@@ -112,18 +142,20 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8], path: &Path) -> Result<T, Check
     if crc32fast::hash(body) != checksum {
         return Err(CheckpointError::Corrupted { path: path_buf() });
     }
-    let (state, used) = bincode::serde::decode_from_slice(body, bincode::config::standard())
-        .map_err(|err| CheckpointError::Decode {
-            path: path_buf(),
+    Ok(body)
+}
+
+/// Decode a `T` from the front of `body`; returns it with the bytes it used.
+fn decode_prefix<T: DeserializeOwned>(
+    body: &[u8],
+    path: &Path,
+) -> Result<(T, usize), CheckpointError> {
+    bincode::serde::decode_from_slice(body, bincode::config::standard()).map_err(|err| {
+        CheckpointError::Decode {
+            path: path.to_owned(),
             reason: err.to_string(),
-        })?;
-    if used != body.len() {
-        return Err(CheckpointError::Decode {
-            path: path_buf(),
-            reason: format!("{} trailing bytes after the state", body.len() - used),
-        });
-    }
-    Ok(state)
+        }
+    })
 }
 
 /// A fixed-size array from a slice of exactly that length.
@@ -227,6 +259,39 @@ mod tests {
             .expect_err("refused")
             .to_string();
         assert!(message.contains("test.ckpt"), "{message}");
+    }
+
+    #[test]
+    fn the_counters_of_a_learner_checkpoint_read_without_the_learner_type() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = dir.path().join("checkpoint.bin");
+        let stats = UpdateStats {
+            updates: 7,
+            episodes: 28,
+            env_steps: 900,
+            mean_return: -1.5,
+            mean_steps: 32.0,
+            basis_size: 12,
+        };
+        let checkpoint = LearnerCheckpoint {
+            preset: "pole-reinforce".to_owned(),
+            stats: stats.clone(),
+            wall_s: 3.25,
+            learner: state(),
+        };
+        save(&path, &checkpoint).expect("save");
+        let counters = load_counters(&path).expect("counters");
+        assert_eq!(counters.preset, "pole-reinforce");
+        assert_eq!(counters.stats, stats);
+        assert_eq!(counters.wall_s, 3.25);
+        let mut bytes = fs::read(&path).expect("read");
+        let last = bytes.len() - 1;
+        bytes[last] ^= 1;
+        fs::write(&path, bytes).expect("write");
+        assert!(matches!(
+            load_counters(&path),
+            Err(CheckpointError::Corrupted { .. })
+        ));
     }
 
     #[test]

@@ -166,7 +166,7 @@ pub enum ReportKind {
     Closing,
 }
 
-/// What a worker reports to the launcher: its count of published episodes.
+/// What a worker reports to the launcher: its counts of published and discarded episodes.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[type_name("gprl::WorkerReport")]
 #[repr(C)]
@@ -178,4 +178,7 @@ pub struct WorkerReport {
     pub published: u64,
     /// Environment steps in the published episodes.
     pub env_steps: u64,
+    /// Complete episodes not published because they were collected with a policy version
+    /// the learner no longer has (it restarted from an older checkpoint).
+    pub discarded: u64,
 }
