@@ -137,31 +137,36 @@ impl RunOutput {
         })
     }
 
-    /// Reopen the output of a run resumed after update `updates`: rewrite `config.toml`
-    /// (the target may have grown), keep the metrics rows up to that update, drop the rest
-    /// (the resumed run writes them again), and append from there.
+    /// Reopen the output of a run resumed from the checkpoint of update `checkpointed`:
+    /// rewrite `config.toml` (the target may have grown), keep the metrics rows up to that
+    /// update, drop the rest (the resumed run writes them again), add the checkpoint's own
+    /// row if no launcher lived to write it, and append from there.
     pub fn resume(
         dir: &Path,
         config: &RunConfig,
-        updates: u64,
+        checkpointed: &UpdateStats,
         earlier_wall_s: f64,
     ) -> Result<Self> {
         write_file(&dir.join("config.toml"), config.to_toml()?)?;
         let metrics_path = dir.join("metrics.csv");
-        let metrics = reopen_metrics_up_to(&metrics_path, updates)?;
-        Ok(Self {
+        let (metrics, last_row) = reopen_metrics_up_to(&metrics_path, checkpointed.updates)?;
+        let mut output = Self {
             dir: dir.to_owned(),
             metrics,
             started: Instant::now(),
             earlier_wall_s,
-        })
+        };
+        if last_row < checkpointed.updates {
+            output.row(checkpointed, None)?;
+        }
+        Ok(output)
     }
 
     /// Forget the metrics rows after update `updates`: the learner restarted from the
     /// checkpoint of that update and reports the later ones again.
     pub fn rewind(&mut self, updates: u64) -> Result<()> {
         self.metrics.flush().context("write metrics.csv")?;
-        self.metrics = reopen_metrics_up_to(&self.dir.join("metrics.csv"), updates)?;
+        self.metrics = reopen_metrics_up_to(&self.dir.join("metrics.csv"), updates)?.0;
         Ok(())
     }
 
@@ -210,8 +215,8 @@ impl RunOutput {
 }
 
 /// Keep the header and the rows of `metrics.csv` up to update `updates`, and open the
-/// file for appending after them.
-fn reopen_metrics_up_to(path: &Path, updates: u64) -> Result<BufWriter<File>> {
+/// file for appending after them; also returns the last update kept (0 for none).
+fn reopen_metrics_up_to(path: &Path, updates: u64) -> Result<(BufWriter<File>, u64)> {
     let old = fs::read_to_string(path).with_context(|| format!("read {}", path.display()))?;
     let step_of = |row: &str| {
         row.split(',')
@@ -219,13 +224,16 @@ fn reopen_metrics_up_to(path: &Path, updates: u64) -> Result<BufWriter<File>> {
             .and_then(|step| step.parse::<u64>().ok())
     };
     let mut kept = String::from(METRICS_HEADER);
-    for row in old
+    let mut last = 0;
+    for (row, step) in old
         .lines()
         .skip(1)
-        .filter(|row| step_of(row).is_some_and(|step| step <= updates))
+        .filter_map(|row| Some((row, step_of(row)?)))
+        .filter(|&(_, step)| step <= updates)
     {
         kept.push('\n');
         kept.push_str(row);
+        last = step;
     }
     kept.push('\n');
     write_file(path, kept)?;
@@ -233,7 +241,7 @@ fn reopen_metrics_up_to(path: &Path, updates: u64) -> Result<BufWriter<File>> {
         .append(true)
         .open(path)
         .with_context(|| format!("open {}", path.display()))?;
-    Ok(BufWriter::new(file))
+    Ok((BufWriter::new(file), last))
 }
 
 fn write_file(path: &Path, contents: String) -> Result<()> {

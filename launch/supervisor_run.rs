@@ -90,6 +90,18 @@ pub fn run_services(config: &RunConfig, out: &Path, spin_us: u64, resume: bool) 
         Ok(_) => {}
         Err(err) => eprintln!("warning: could not check for dead runs' shared memory: {err}"),
     }
+    if resume {
+        // The run this one continues ended moments ago, maybe killed: its files are ours
+        // to remove, however young.
+        let previous = std::fs::read_to_string(out.join(RUN_ID_FILE))
+            .ok()
+            .and_then(|text| text.trim().parse::<RunId>().ok());
+        if let Some(previous) = previous {
+            if let Err(err) = wire_run::clean_dead_run(previous) {
+                eprintln!("warning: could not remove the shared memory of run {previous}: {err}");
+            }
+        }
+    }
     let result = supervise(config, out, run, spin_us, resume);
     // Whatever happened, the children are gone now (supervise's guard reaped them):
     // remove what a killed one could not, then the run's own domain.
@@ -111,7 +123,7 @@ fn supervise(
     let (mut output, resumed) = if resume {
         let counters = checkpoint::load_counters(&checkpoint_path)?;
         config.preset = counters.preset.clone();
-        let output = RunOutput::resume(out, &config, counters.stats.updates, counters.wall_s)?;
+        let output = RunOutput::resume(out, &config, &counters.stats, counters.wall_s)?;
         (output, Some(counters))
     } else {
         (RunOutput::create(out, &config)?, None)

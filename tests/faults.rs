@@ -1,14 +1,217 @@
-//! Faults, end to end with real processes: a simulator that emits NaN, a launcher killed
-//! with SIGKILL, configuration errors. Each run has its own output directory and run id;
-//! the `Launch` guard kills and reaps whatever is left when a test ends.
+//! Faults, end to end with real processes and real signals: services killed with SIGKILL
+//! mid-run (each replaced, the run completes), a deterministic run killed anywhere or
+//! resumed after its launcher died (it learns exactly what the uninterrupted run learns),
+//! a service that keeps dying, a simulator that emits NaN, a launcher killed with SIGKILL,
+//! configuration errors. Each run has its own output directory and run id; the `Launch`
+//! guard kills and reaps whatever is left when a test ends.
 
 mod common;
 
 use std::time::{Duration, Instant};
 
 use gprl_wire::run::leftover_files;
+use gprl_wire::RunId;
 
 use common::*;
+
+/// Long enough that the kills land mid-run (a few seconds of updates), short enough for CI.
+const STEPS: u64 = 1500;
+const WAIT: Duration = Duration::from_secs(60);
+
+/// `metrics.csv` has one row per update, 1 to `steps`, each once.
+fn assert_every_update_once(out: &std::path::Path, steps: u64) {
+    let rows = metric_steps(out);
+    let expected: Vec<u64> = (1..=steps).collect();
+    if rows != expected {
+        let repeated = rows.windows(2).filter(|w| w[1] <= w[0]).count();
+        let missing: Vec<_> = expected.iter().filter(|s| !rows.contains(s)).collect();
+        panic!(
+            "{} rows for {steps} updates: {repeated} out of order or repeated, missing {missing:?}",
+            rows.len()
+        );
+    }
+}
+
+/// The run finished: it left no process and no file behind.
+fn assert_clean(run: RunId) {
+    assert_eq!(
+        processes_of_run(&run.to_string()),
+        Vec::<libc::pid_t>::new()
+    );
+    assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
+}
+
+#[test]
+fn a_killed_worker_and_a_killed_simulator_are_replaced_and_no_published_episode_is_lost() {
+    let scratch = Scratch::new("kill-pair");
+    let preset = scratch.preset("pole", POLE);
+    let out = scratch.path("run");
+    let steps = STEPS.to_string();
+    let launch = Launch::start(&preset, &out, &["--workers", "2", "--steps", &steps]);
+    let run = launch.run_id(WAIT);
+    wait_for_rows(&out, 50, WAIT);
+    let worker = wait_for_service(run, "worker", 0, None, WAIT);
+    kill(worker);
+    // The launcher reaps it and replaces the pair within a tick.
+    let replacement = wait_for_service(run, "worker", 0, Some(worker), Duration::from_secs(1));
+    assert_ne!(replacement, worker);
+    let simulator = wait_for_service(run, "sim", 1, None, WAIT);
+    kill(simulator);
+    wait_for_service(run, "sim", 1, Some(simulator), Duration::from_secs(1));
+    let (status, stderr) = launch.finish(Duration::from_secs(180));
+    assert!(status.success(), "the run failed: {status}\n{stderr}");
+    assert!(stderr.contains("the worker 0 died"), "{stderr}");
+    assert!(stderr.contains("the simulator 1 died"), "{stderr}");
+    let summary = summary(&out);
+    assert_eq!(count(&summary, "worker_restarts"), 1, "{summary}");
+    assert_eq!(count(&summary, "simulator_restarts"), 1, "{summary}");
+    assert_eq!(count(&summary, "learner_restarts"), 0, "{summary}");
+    assert_eq!(count(&summary, "gradient_steps"), STEPS);
+    // The episodes in flight died with their processes; every published one arrived, once.
+    assert_eq!(
+        count(&summary, "episodes_published"),
+        count(&summary, "episodes_received"),
+        "{summary}"
+    );
+    assert_eq!(count(&summary, "lost_episodes"), 0, "{summary}");
+    assert_eq!(count(&summary, "duplicate_episodes"), 0, "{summary}");
+    assert_every_update_once(&out, STEPS);
+    assert_clean(run);
+}
+
+#[test]
+fn a_killed_learner_restarts_from_its_checkpoint_and_the_run_completes() {
+    let scratch = Scratch::new("kill-learner");
+    let preset = scratch.preset("pole", POLE);
+    let out = scratch.path("run");
+    let steps = STEPS.to_string();
+    let launch = Launch::start(&preset, &out, &["--workers", "2", "--steps", &steps]);
+    let run = launch.run_id(WAIT);
+    wait_for_rows(&out, 100, WAIT);
+    let learner = wait_for_service(run, "learner", 0, None, WAIT);
+    kill(learner);
+    wait_for_service(run, "learner", 0, Some(learner), Duration::from_secs(1));
+    let (status, stderr) = launch.finish(Duration::from_secs(180));
+    assert!(status.success(), "the run failed: {status}\n{stderr}");
+    assert!(
+        stderr.contains("the learner died") && stderr.contains("from the checkpoint of update"),
+        "{stderr}"
+    );
+    let summary = summary(&out);
+    assert_eq!(count(&summary, "learner_restarts"), 1, "{summary}");
+    assert_eq!(count(&summary, "gradient_steps"), STEPS);
+    // At most one checkpoint interval of learning is lost: the metrics went back to the
+    // checkpoint and every update from there was reported again, once.
+    assert_every_update_once(&out, STEPS);
+    // What the dead learner held: the episodes since its last report and its buffer
+    // (2 workers × 16), never more than a checkpoint interval's (10 updates × 4).
+    let published = count(&summary, "episodes_published");
+    let received = count(&summary, "episodes_received");
+    let lost = count(&summary, "lost_episodes");
+    assert_eq!(published, received + lost, "{summary}");
+    assert!(lost <= 10 * 4 + 2 * 16, "{summary}");
+    assert!(parameters(&out).iter().all(|p| p.is_finite()));
+    assert_clean(run);
+}
+
+/// REINFORCE on the pole, as the reference for the deterministic runs below.
+fn uninterrupted_parameters(scratch: &Scratch, preset: &str, steps: &str) -> Vec<f64> {
+    let out = scratch.path("uninterrupted");
+    let launch = Launch::start(
+        preset,
+        &out,
+        &["--inprocess", "--workers", "2", "--steps", steps],
+    );
+    let (status, stderr) = launch.finish(WAIT);
+    assert!(status.success(), "{stderr}");
+    parameters(&out)
+}
+
+#[test]
+fn a_deterministic_run_killed_anywhere_learns_exactly_what_the_uninterrupted_run_learns() {
+    let scratch = Scratch::new("kill-deterministic");
+    let preset = scratch.preset("pole", POLE);
+    let steps = STEPS.to_string();
+    let expected = uninterrupted_parameters(&scratch, &preset, &steps);
+    let out = scratch.path("run");
+    let args = ["--workers", "2", "--steps", &steps, "--deterministic"];
+    let launch = Launch::start(&preset, &out, &args);
+    let run = launch.run_id(WAIT);
+    wait_for_rows(&out, 100, WAIT);
+    let learner = wait_for_service(run, "learner", 0, None, WAIT);
+    kill(learner);
+    wait_for_service(run, "learner", 0, Some(learner), Duration::from_secs(2));
+    wait_for_rows(&out, 300, WAIT);
+    let worker = wait_for_service(run, "worker", 1, None, WAIT);
+    kill(worker);
+    let (status, stderr) = launch.finish(Duration::from_secs(180));
+    assert!(status.success(), "the run failed: {status}\n{stderr}");
+    let summary = summary(&out);
+    assert_eq!(count(&summary, "learner_restarts"), 1, "{summary}");
+    assert_eq!(count(&summary, "worker_restarts"), 1, "{summary}");
+    assert_eq!(parameters(&out), expected, "{stderr}");
+    assert_every_update_once(&out, STEPS);
+    assert_clean(run);
+}
+
+#[test]
+fn resume_after_the_launcher_was_killed_learns_exactly_what_the_uninterrupted_run_learns() {
+    let scratch = Scratch::new("resume");
+    let preset = scratch.preset("pole", POLE);
+    let steps = STEPS.to_string();
+    let expected = uninterrupted_parameters(&scratch, &preset, &steps);
+    let out = scratch.path("run");
+    let args = ["--workers", "2", "--steps", &steps, "--deterministic"];
+    let launch = Launch::start(&preset, &out, &args);
+    let run = launch.run_id(WAIT);
+    wait_for_rows(&out, 100, WAIT);
+    launch.signal(libc::SIGKILL);
+    let _ = launch.finish(Duration::from_secs(5));
+    // Its services stop by themselves (parent-death signal); the learner checkpoints.
+    let deadline = Instant::now() + Duration::from_secs(3);
+    while !processes_of_run(&run.to_string()).is_empty() {
+        assert!(Instant::now() < deadline, "services outlived the launcher");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(!out.join("summary.json").exists());
+    let resumed = std::process::Command::new(GPRL)
+        .args(["run", "--resume"])
+        .arg(&out)
+        .output()
+        .expect("run gprl");
+    let stderr = String::from_utf8_lossy(&resumed.stderr);
+    assert!(resumed.status.success(), "resume failed: {stderr}");
+    assert_eq!(parameters(&out), expected);
+    assert_eq!(count(&summary(&out), "gradient_steps"), STEPS);
+    // The updates the learner made between the launcher's death and its own have no row
+    // (no launcher lived to write them), except the checkpoint's; the rest is complete.
+    let rows = metric_steps(&out);
+    assert!(rows.windows(2).all(|w| w[0] < w[1]), "rows out of order");
+    assert_eq!(rows.first(), Some(&1));
+    assert_eq!(rows.last(), Some(&STEPS));
+    assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
+}
+
+#[test]
+fn a_service_that_keeps_dying_stops_the_run_with_a_clear_message() {
+    let scratch = Scratch::new("crash-loop");
+    let preset = scratch.preset("pole", POLE);
+    let out = scratch.path("run");
+    let launch = Launch::start_with_env(
+        &preset,
+        &out,
+        &["--workers", "2"],
+        &[("GPRL_FAULT_CRASH", "worker")],
+    );
+    let run = launch.run_id(WAIT);
+    let (status, stderr) = launch.finish(Duration::from_secs(30));
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("died 3 times within 10 s") && stderr.contains("run is stopped"),
+        "{stderr}"
+    );
+    assert_clean(run);
+}
 
 #[test]
 fn a_simulator_emitting_nan_leads_to_dropped_counted_episodes_and_finite_parameters() {

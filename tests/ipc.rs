@@ -172,36 +172,6 @@ fn sigint_stops_every_service_and_leaves_no_shared_memory() {
 }
 
 #[test]
-fn a_worker_that_dies_stops_the_run_with_a_clear_message() {
-    let scratch = Scratch::new("death");
-    let (launch, run) = long_run(&scratch, "long");
-    let worker = processes_of_run(&run.to_string())
-        .into_iter()
-        .find(|pid| {
-            let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-            cmdline.split(|&b| b == 0).nth(1) == Some(b"worker".as_slice())
-        })
-        .expect("a worker process");
-    // SAFETY: kill has no memory-safety preconditions; the pid belongs to this test's run.
-    unsafe { libc::kill(worker, libc::SIGKILL) };
-    let (status, stderr) = launch.finish(Duration::from_secs(10));
-    assert_eq!(status.code(), Some(1), "stderr: {stderr}");
-    assert!(
-        stderr.contains("worker") && stderr.contains("exited unexpectedly"),
-        "stderr: {stderr}"
-    );
-    assert_eq!(
-        processes_of_run(&run.to_string()),
-        Vec::<libc::pid_t>::new()
-    );
-    assert_eq!(
-        leftover_files(run),
-        Vec::<PathBuf>::new(),
-        "the killed worker's files were cleaned"
-    );
-}
-
-#[test]
 fn two_runs_at_once_do_not_see_each_other() {
     let scratch = Scratch::new("isolation");
     let pole = scratch.preset("pole", POLE);

@@ -172,8 +172,7 @@ impl LearnerVisitor for InProcess<'_> {
         let (mut learner, resumed, mut output) = if resume {
             let checkpoint: LearnerCheckpoint<L> = checkpoint::load(&out.join(CHECKPOINT_FILE))?;
             config.preset = checkpoint.preset;
-            let output =
-                RunOutput::resume(out, &config, checkpoint.stats.updates, checkpoint.wall_s)?;
+            let output = RunOutput::resume(out, &config, &checkpoint.stats, checkpoint.wall_s)?;
             (checkpoint.learner, Some(checkpoint.stats), output)
         } else {
             (fresh, None, RunOutput::create(out, &config)?)

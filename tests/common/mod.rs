@@ -193,3 +193,78 @@ pub fn long_run(scratch: &Scratch, name: &str) -> (Launch, RunId) {
     }
     (launch, run)
 }
+
+/// The pid of the run's live service `role` (`sim`, `worker`, `learner`) of worker
+/// `worker` (ignored for the learner), if there is one.
+pub fn service_pid(run: RunId, role: &str, worker: u32) -> Option<libc::pid_t> {
+    let worker = worker.to_string();
+    processes_of_run(&run.to_string()).into_iter().find(|pid| {
+        let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+        let args: Vec<String> = String::from_utf8_lossy(&cmdline)
+            .split('\0')
+            .map(str::to_owned)
+            .collect();
+        let is_role = args.get(1).is_some_and(|a| a == role);
+        let of_worker = role == "learner"
+            || args
+                .windows(2)
+                .any(|pair| pair[0] == "--worker" && pair[1] == worker);
+        is_role && of_worker
+    })
+}
+
+/// Wait until the run has a live `role` of `worker` other than `not` (a replacement).
+pub fn wait_for_service(
+    run: RunId,
+    role: &str,
+    worker: u32,
+    not: Option<libc::pid_t>,
+    limit: Duration,
+) -> libc::pid_t {
+    let deadline = Instant::now() + limit;
+    loop {
+        if let Some(pid) = service_pid(run, role, worker).filter(|pid| Some(*pid) != not) {
+            return pid;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no {role} {worker} within {limit:?}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Wait until `metrics.csv` in `out` has at least `rows` rows.
+pub fn wait_for_rows(out: &Path, rows: usize, limit: Duration) {
+    let metrics = out.join("metrics.csv");
+    let deadline = Instant::now() + limit;
+    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count().saturating_sub(1))
+        < rows
+    {
+        assert!(
+            Instant::now() < deadline,
+            "fewer than {rows} updates after {limit:?}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// The `step` column of `metrics.csv` in `out`.
+pub fn metric_steps(out: &Path) -> Vec<u64> {
+    let text = std::fs::read_to_string(out.join("metrics.csv")).expect("metrics.csv");
+    text.lines()
+        .skip(1)
+        .map(|row| {
+            row.split(',')
+                .next()
+                .and_then(|s| s.parse().ok())
+                .unwrap_or_else(|| panic!("bad metrics row {row}"))
+        })
+        .collect()
+}
+
+pub fn kill(pid: libc::pid_t) {
+    // SAFETY: kill has no memory-safety preconditions; the pid is a live service of a
+    // run this test started.
+    unsafe { libc::kill(pid, libc::SIGKILL) };
+}

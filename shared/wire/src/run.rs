@@ -214,18 +214,26 @@ pub fn clean_stale_runs(except: RunId) -> Result<Vec<RunId>, WireError> {
                 .and_then(|t| t.elapsed().ok())
                 .is_none_or(|age| age < STALE_AFTER)
         });
-        if young || !all_nodes_dead(run)? {
-            continue;
+        if !young && clean_dead_run(run)? {
+            cleaned.push(run);
         }
-        clean_dead_nodes(run)?;
-        release_domain(run)?;
-        for path in leftover_files(run) {
-            // Directories of the run hold only its own files; what is gone already is fine.
-            let _ = std::fs::remove_file(&path).or_else(|_| std::fs::remove_dir_all(&path));
-        }
-        cleaned.push(run);
     }
     Ok(cleaned)
+}
+
+/// Remove every file of `run` if all its processes are dead (the run a resumed launcher
+/// continues, for one: it knows that run ended). Returns whether it did.
+pub fn clean_dead_run(run: RunId) -> Result<bool, WireError> {
+    if !all_nodes_dead(run)? {
+        return Ok(false);
+    }
+    clean_dead_nodes(run)?;
+    release_domain(run)?;
+    for path in leftover_files(run) {
+        // Directories of the run hold only its own files; what is gone already is fine.
+        let _ = std::fs::remove_file(&path).or_else(|_| std::fs::remove_dir_all(&path));
+    }
+    Ok(true)
 }
 
 /// The run a file named `iox2_gprl<16 hex digits>_…` belongs to.
