@@ -11,7 +11,7 @@ use gprl_rl::algorithms::gp_reinforce::{self, GpReinforce};
 use gprl_rl::algorithms::reinforce::{self, GaussianPolicy, PolicyActor, Reinforce};
 use gprl_rl::envs::pole::{Config as PoleConfig, Pole};
 use gprl_rl::episode::Episode;
-use gprl_rl::rollout::{run_episode, Provenance};
+use gprl_rl::rollout::run_seeded_episodes;
 use gprl_rl::seeding::{self, Stream};
 
 /// Episodes of a mid-training PD-like policy: most last the full 100 steps.
@@ -22,25 +22,8 @@ fn episodes(seed: u64, count: u64) -> Vec<Episode> {
         sigma: 3.0,
     };
     let mut env = Pole::new(PoleConfig::default());
-    (0..count)
-        .map(|index| {
-            let mut actor = PolicyActor::new(&policy, ActMode::Explore);
-            let mut reset_rng = seeding::rng(seed, Stream::Reset, 0, index);
-            let mut act_rng = seeding::rng(seed, Stream::Act, 0, index);
-            let provenance = Provenance {
-                worker: 0,
-                index,
-                policy_version: 0,
-            };
-            run_episode(
-                &mut env,
-                &mut actor,
-                &mut reset_rng,
-                &mut act_rng,
-                provenance,
-            )
-        })
-        .collect()
+    let new_actor = || PolicyActor::new(&policy, ActMode::Explore);
+    run_seeded_episodes(&mut env, new_actor, seed, Stream::Reset, count)
 }
 
 fn pole_step(c: &mut Criterion) {

@@ -25,7 +25,7 @@ use gprl_rl::envs::pole::{Config as PoleConfig, Pole};
 use gprl_rl::episode::Episode;
 use gprl_rl::evaluation::evaluate;
 use gprl_rl::inprocess::{train, Target};
-use gprl_rl::rollout::{run_episode, Provenance};
+use gprl_rl::rollout::run_seeded_episodes;
 use gprl_rl::seeding::{self, Stream};
 
 const EVAL_EPISODES: usize = 50;
@@ -187,25 +187,8 @@ fn compare(seeds: u64, steps: u64, specs: &[String]) {
 /// `count` episodes of `policy` from seed `seed`.
 fn episodes(policy: &GaussianPolicy, seed: u64, count: u64) -> Vec<Episode> {
     let mut env = Pole::new(PoleConfig::default());
-    (0..count)
-        .map(|index| {
-            let mut actor = PolicyActor::new(policy, ActMode::Explore);
-            let mut reset_rng = seeding::rng(seed, Stream::Reset, 0, index);
-            let mut act_rng = seeding::rng(seed, Stream::Act, 0, index);
-            let provenance = Provenance {
-                worker: 0,
-                index,
-                policy_version: 0,
-            };
-            run_episode(
-                &mut env,
-                &mut actor,
-                &mut reset_rng,
-                &mut act_rng,
-                provenance,
-            )
-        })
-        .collect()
+    let new_actor = || PolicyActor::new(policy, ActMode::Explore);
+    run_seeded_episodes(&mut env, new_actor, seed, Stream::Reset, count)
 }
 
 fn cosine(a: &[f64], b: &[f64]) -> f64 {

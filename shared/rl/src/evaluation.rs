@@ -2,8 +2,9 @@
 
 use crate::algorithm::{ActMode, Learner};
 use crate::env::Environment;
-use crate::rollout::{run_episode, Provenance};
-use crate::seeding::{self, Stream};
+use crate::episode::Episode;
+use crate::rollout::run_seeded_episodes;
+use crate::seeding::Stream;
 
 /// Seed of the evaluation start states: fixed, so every run is judged on the same starts.
 pub const EVALUATION_SEED: u64 = 0x5EED_E7A1;
@@ -22,21 +23,16 @@ pub struct Evaluation {
 /// the evaluation cap), from start states drawn from [`EVALUATION_SEED`].
 pub fn evaluate<L: Learner>(learner: &L, env: &mut dyn Environment, episodes: usize) -> Evaluation {
     let snapshot = learner.snapshot();
-    let (mut total_return, mut total_steps, mut terminated) = (0.0, 0usize, 0usize);
-    for index in 0..episodes as u64 {
-        let mut actor = L::actor(&snapshot, ActMode::Greedy);
-        let mut reset_rng = seeding::rng(EVALUATION_SEED, Stream::Evaluation, 0, index);
-        let mut act_rng = seeding::rng(EVALUATION_SEED, Stream::Act, 0, index);
-        let provenance = Provenance {
-            worker: 0,
-            index,
-            policy_version: 0,
-        };
-        let episode = run_episode(env, &mut actor, &mut reset_rng, &mut act_rng, provenance);
-        total_return += episode.total_return();
-        total_steps += episode.len();
-        terminated += usize::from(episode.terminated);
-    }
+    let batch = run_seeded_episodes(
+        env,
+        || L::actor(&snapshot, ActMode::Greedy),
+        EVALUATION_SEED,
+        Stream::Evaluation,
+        episodes as u64,
+    );
+    let total_return: f64 = batch.iter().map(Episode::total_return).sum();
+    let total_steps: usize = batch.iter().map(Episode::len).sum();
+    let terminated = batch.iter().filter(|episode| episode.terminated).count();
     let n = episodes.max(1) as f64;
     Evaluation {
         mean_return: total_return / n,

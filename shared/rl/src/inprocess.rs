@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::algorithm::{ActMode, LearnError, Learner};
 use crate::env::Environment;
 use crate::episode::Episode;
-use crate::rollout::{run_episode, Provenance};
+use crate::rollout::run_seeded_episode;
 use crate::schedule::Schedule;
 use crate::seeding::{self, Stream};
 
@@ -95,15 +95,8 @@ pub fn train_from<L: Learner>(
             .update(update)
             .map(|slot| {
                 let mut actor = L::actor(&snapshot, ActMode::Explore);
-                let mut reset_rng = seeding::rng(seed, Stream::Reset, slot.worker, slot.index);
-                let mut act_rng = seeding::rng(seed, Stream::Act, slot.worker, slot.index);
-                let provenance = Provenance {
-                    worker: slot.worker,
-                    index: slot.index,
-                    policy_version: slot.policy_version,
-                };
                 let env = envs[slot.worker as usize].as_mut();
-                run_episode(env, &mut actor, &mut reset_rng, &mut act_rng, provenance)
+                run_seeded_episode(env, &mut actor, seed, Stream::Reset, slot)
             })
             .collect();
         let mut learn_rng = seeding::rng(seed, Stream::Learn, 0, update);

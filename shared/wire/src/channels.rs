@@ -13,11 +13,14 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeCreateError, PublishSubscribeOpenError,
+};
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
 use crate::messages::{
@@ -79,222 +82,220 @@ fn failed<E: Debug>(action: &'static str) -> impl FnOnce(E) -> WireError {
     move |e| WireError::ipc(action, e)
 }
 
-/// The event service beside a data service, with as many notifiers as it has publishers.
-fn wake_service(
-    node: &Node<Ipc>,
-    name: &ServiceName,
-    access: Access,
-    notifiers: usize,
-    listeners: usize,
-) -> Result<event::PortFactory<Ipc>, WireError> {
-    let builder = node.service_builder(name).event();
-    match access {
-        Access::Create(limits) => builder
-            .max_notifiers(notifiers)
-            .max_listeners(listeners)
-            .max_nodes(limits.nodes())
-            .create()
-            .map_err(failed("create an event service")),
-        Access::Open => builder.open().map_err(failed("open an event service")),
+/// How the launcher sizes one data service (every other process inherits it). The limits
+/// are fixed at creation: a process that needs more ports than these is refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Sizing {
+    pub publishers: usize,
+    pub subscribers: usize,
+    /// Unread samples a subscriber may have queued.
+    pub buffer: usize,
+    /// Samples a subscriber may hold at once while it reads them.
+    pub borrowed: usize,
+    /// Samples a late subscriber gets on connecting.
+    pub history: usize,
+    /// Whether a full buffer overwrites its oldest sample (instead of the sender waiting).
+    pub safe_overflow: bool,
+}
+
+impl Limits {
+    /// Complete episodes from all workers to the learner: no overflow, a worker waits when
+    /// the learner's buffer for it is full.
+    pub fn episode_sizing(&self) -> Sizing {
+        Sizing {
+            publishers: self.workers as usize,
+            subscribers: 2,
+            buffer: self.episode_buffer(),
+            borrowed: 4,
+            history: 0,
+            safe_overflow: false,
+        }
+    }
+
+    /// Policy snapshots from the learner: only the latest matters, so a slow reader may
+    /// miss versions (safe overflow on), and a late one gets the latest at once (history 1).
+    pub fn snapshot_sizing(&self) -> Sizing {
+        Sizing {
+            publishers: 1,
+            subscribers: self.workers as usize + 2,
+            buffer: 1,
+            borrowed: 1,
+            history: 1,
+            safe_overflow: true,
+        }
+    }
+
+    /// A request or response line between one worker and its simulator: one at a time,
+    /// never overwritten.
+    pub fn sim_line_sizing(&self) -> Sizing {
+        Sizing {
+            publishers: 1,
+            subscribers: 1,
+            buffer: 2,
+            borrowed: 2,
+            history: 0,
+            safe_overflow: false,
+        }
+    }
+
+    /// The learner's progress reports to the launcher: every one kept (they become
+    /// metrics.csv).
+    pub fn learner_report_sizing(&self) -> Sizing {
+        Sizing {
+            publishers: 1,
+            subscribers: 2,
+            buffer: 4096,
+            borrowed: 2,
+            history: 0,
+            safe_overflow: false,
+        }
+    }
+
+    /// The workers' counts: cumulative, so only the latest of each worker matters.
+    pub fn worker_report_sizing(&self) -> Sizing {
+        Sizing {
+            publishers: self.workers as usize,
+            subscribers: 2,
+            buffer: 16,
+            borrowed: 2,
+            history: 0,
+            safe_overflow: true,
+        }
     }
 }
 
-/// Complete episodes from all workers to the learner: no overflow, a worker waits when
-/// the learner's buffer for it is full.
+/// Create (with `sizing`) or open the data service `name` and its event service, which
+/// has a notifier per publisher and a listener per subscriber. `what` names the service
+/// in errors.
+fn channel<P: Payload + ?Sized, H: Debug + ZeroCopySend>(
+    node: &Node<Ipc>,
+    name: &ServiceName,
+    access: Access,
+    sizing: impl FnOnce(&Limits) -> Sizing,
+    what: (&'static str, &'static str),
+) -> Result<Channel<P, H>, WireError> {
+    let (create_action, open_action) = what;
+    let builder = node
+        .service_builder(name)
+        .publish_subscribe::<P>()
+        .user_header::<H>();
+    let events = node.service_builder(name).event();
+    match access {
+        Access::Create(limits) => {
+            let sizing = sizing(&limits);
+            let builder = builder
+                .max_publishers(sizing.publishers)
+                .max_subscribers(sizing.subscribers)
+                .max_nodes(limits.nodes())
+                .subscriber_max_buffer_size(sizing.buffer)
+                .subscriber_max_borrowed_samples(sizing.borrowed)
+                .history_size(sizing.history)
+                .enable_safe_overflow(sizing.safe_overflow);
+            let data = P::create(builder).map_err(failed(create_action))?;
+            let wake = events
+                .max_notifiers(sizing.publishers)
+                .max_listeners(sizing.subscribers)
+                .max_nodes(limits.nodes())
+                .create()
+                .map_err(failed("create an event service"))?;
+            Ok(Channel { data, wake })
+        }
+        Access::Open => {
+            let data = P::open(builder).map_err(failed(open_action))?;
+            let wake = events.open().map_err(failed("open an event service"))?;
+            Ok(Channel { data, wake })
+        }
+    }
+}
+
+/// Complete episodes from all workers to the learner ([`Limits::episode_sizing`]).
 pub fn episodes(
     node: &Node<Ipc>,
     names: &ServiceNames,
     access: Access,
 ) -> Result<EpisodeChannel, WireError> {
-    let name = names.episodes()?;
-    let builder = node
-        .service_builder(&name)
-        .publish_subscribe::<[Step]>()
-        .user_header::<EpisodeHeader>();
-    let (data, workers) = match access {
-        Access::Create(limits) => {
-            let data = builder
-                .max_publishers(limits.workers as usize)
-                .max_subscribers(2)
-                .max_nodes(limits.nodes())
-                .subscriber_max_buffer_size(limits.episode_buffer())
-                .subscriber_max_borrowed_samples(4)
-                .history_size(0)
-                .enable_safe_overflow(false)
-                .create()
-                .map_err(failed("create the episode service"))?;
-            (data, limits.workers as usize)
-        }
-        Access::Open => (
-            builder.open().map_err(failed("open the episode service"))?,
-            0,
-        ),
-    };
-    let wake = wake_service(node, &name, access, workers, 2)?;
-    Ok(Channel { data, wake })
+    let what = ("create the episode service", "open the episode service");
+    channel(
+        node,
+        &names.episodes()?,
+        access,
+        Limits::episode_sizing,
+        what,
+    )
 }
 
-/// Policy snapshots from the learner: only the latest matters, so a slow reader may miss
-/// versions (safe overflow on), and a late one gets the latest at once (history 1).
+/// Policy snapshots from the learner ([`Limits::snapshot_sizing`]).
 pub fn snapshots(
     node: &Node<Ipc>,
     names: &ServiceNames,
     access: Access,
 ) -> Result<SnapshotChannel, WireError> {
-    let name = names.snapshots()?;
-    let builder = node
-        .service_builder(&name)
-        .publish_subscribe::<[u8]>()
-        .user_header::<SnapshotHeader>();
-    let (data, readers) = match access {
-        Access::Create(limits) => {
-            let readers = limits.workers as usize + 2;
-            let data = builder
-                .max_publishers(1)
-                .max_subscribers(readers)
-                .max_nodes(limits.nodes())
-                .subscriber_max_buffer_size(1)
-                .subscriber_max_borrowed_samples(1)
-                .history_size(1)
-                .enable_safe_overflow(true)
-                .create()
-                .map_err(failed("create the snapshot service"))?;
-            (data, readers)
-        }
-        Access::Open => (
-            builder
-                .open()
-                .map_err(failed("open the snapshot service"))?,
-            0,
-        ),
-    };
-    let wake = wake_service(node, &name, access, 1, readers)?;
-    Ok(Channel { data, wake })
+    let what = ("create the snapshot service", "open the snapshot service");
+    channel(
+        node,
+        &names.snapshots()?,
+        access,
+        Limits::snapshot_sizing,
+        what,
+    )
 }
 
-/// Requests from worker `worker` to its simulator: one at a time, never overwritten.
+/// Requests from worker `worker` to its simulator ([`Limits::sim_line_sizing`]).
 pub fn sim_requests(
     node: &Node<Ipc>,
     names: &ServiceNames,
     worker: u32,
     access: Access,
 ) -> Result<SimRequestChannel, WireError> {
+    let what = (
+        "create a simulator request service",
+        "open a simulator request service",
+    );
     let name = names.sim_requests(worker)?;
-    let builder = node
-        .service_builder(&name)
-        .publish_subscribe::<[SimCommand]>()
-        .user_header::<SimHeader>();
-    let data = match access {
-        Access::Create(limits) => one_to_one(builder, limits)
-            .create()
-            .map_err(failed("create a simulator request service"))?,
-        Access::Open => builder
-            .open()
-            .map_err(failed("open a simulator request service"))?,
-    };
-    let wake = wake_service(node, &name, access, 1, 1)?;
-    Ok(Channel { data, wake })
+    channel(node, &name, access, Limits::sim_line_sizing, what)
 }
 
-/// Responses from simulator `worker` to its worker.
+/// Responses from simulator `worker` to its worker ([`Limits::sim_line_sizing`]).
 pub fn sim_responses(
     node: &Node<Ipc>,
     names: &ServiceNames,
     worker: u32,
     access: Access,
 ) -> Result<SimResponseChannel, WireError> {
+    let what = (
+        "create a simulator response service",
+        "open a simulator response service",
+    );
     let name = names.sim_responses(worker)?;
-    let builder = node
-        .service_builder(&name)
-        .publish_subscribe::<[EnvReport]>()
-        .user_header::<SimHeader>();
-    let data = match access {
-        Access::Create(limits) => one_to_one(builder, limits)
-            .create()
-            .map_err(failed("create a simulator response service"))?,
-        Access::Open => builder
-            .open()
-            .map_err(failed("open a simulator response service"))?,
-    };
-    let wake = wake_service(node, &name, access, 1, 1)?;
-    Ok(Channel { data, wake })
+    channel(node, &name, access, Limits::sim_line_sizing, what)
 }
 
-/// The settings of a request or response line between one worker and its simulator.
-fn one_to_one<P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend>(
-    builder: iceoryx2::service::builder::publish_subscribe::Builder<P, H, Ipc>,
-    limits: Limits,
-) -> iceoryx2::service::builder::publish_subscribe::Builder<P, H, Ipc> {
-    builder
-        .max_publishers(1)
-        .max_subscribers(1)
-        .max_nodes(limits.nodes())
-        .subscriber_max_buffer_size(2)
-        .subscriber_max_borrowed_samples(2)
-        .history_size(0)
-        .enable_safe_overflow(false)
-}
-
-/// The learner's progress reports to the launcher: every one kept (they become metrics.csv).
+/// The learner's progress reports to the launcher ([`Limits::learner_report_sizing`]).
 pub fn learner_reports(
     node: &Node<Ipc>,
     names: &ServiceNames,
     access: Access,
 ) -> Result<LearnerReportChannel, WireError> {
+    let what = (
+        "create the learner report service",
+        "open the learner report service",
+    );
     let name = names.learner_reports()?;
-    let builder = node
-        .service_builder(&name)
-        .publish_subscribe::<LearnerReport>();
-    let data = match access {
-        Access::Create(limits) => builder
-            .max_publishers(1)
-            .max_subscribers(2)
-            .max_nodes(limits.nodes())
-            .subscriber_max_buffer_size(4096)
-            .history_size(0)
-            .enable_safe_overflow(false)
-            .create()
-            .map_err(failed("create the learner report service"))?,
-        Access::Open => builder
-            .open()
-            .map_err(failed("open the learner report service"))?,
-    };
-    let wake = wake_service(node, &name, access, 1, 2)?;
-    Ok(Channel { data, wake })
+    channel(node, &name, access, Limits::learner_report_sizing, what)
 }
 
-/// The workers' counts: cumulative, so only the latest of each worker matters.
+/// The workers' counts to the launcher ([`Limits::worker_report_sizing`]).
 pub fn worker_reports(
     node: &Node<Ipc>,
     names: &ServiceNames,
     access: Access,
 ) -> Result<WorkerReportChannel, WireError> {
+    let what = (
+        "create the worker report service",
+        "open the worker report service",
+    );
     let name = names.worker_reports()?;
-    let builder = node
-        .service_builder(&name)
-        .publish_subscribe::<WorkerReport>();
-    let (data, workers) = match access {
-        Access::Create(limits) => {
-            let data = builder
-                .max_publishers(limits.workers as usize)
-                .max_subscribers(2)
-                .max_nodes(limits.nodes())
-                .subscriber_max_buffer_size(16)
-                .history_size(0)
-                .enable_safe_overflow(true)
-                .create()
-                .map_err(failed("create the worker report service"))?;
-            (data, limits.workers as usize)
-        }
-        Access::Open => (
-            builder
-                .open()
-                .map_err(failed("open the worker report service"))?,
-            0,
-        ),
-    };
-    let wake = wake_service(node, &name, access, workers, 2)?;
-    Ok(Channel { data, wake })
+    channel(node, &name, access, Limits::worker_report_sizing, what)
 }
 
 /// Every service of a run, created by the launcher before any child starts and held by it
@@ -344,7 +345,7 @@ impl<P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend> Channel
     /// A sender; `max_slice_len` is the initial slice capacity (1 for a sized payload).
     pub fn sender(&self, max_slice_len: usize) -> Result<Sender<P, H>, WireError>
     where
-        P: SliceCapacity,
+        P: Payload,
     {
         let publisher = P::configure(self.data.publisher_builder(), max_slice_len)
             .map_err(failed("create a publisher"))?;
@@ -382,19 +383,54 @@ impl<P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend> Channel
     }
 }
 
-/// How a payload type sets up its publisher: slices get an initial capacity and may grow.
-pub trait SliceCapacity: Debug + IceoryxSend + 'static {
+type ServiceBuilder<P, H> = iceoryx2::service::builder::publish_subscribe::Builder<P, H, Ipc>;
+type PublisherBuilder<'a, P, H> =
+    iceoryx2::service::port_factory::publisher::PortFactoryPublisher<'a, Ipc, P, H>;
+type DataService<P, H> = publish_subscribe::PortFactory<Ipc, P, H>;
+
+/// What a payload type decides about its services and publishers. iceoryx2 creates and
+/// opens slice services and fixed-size ones through different impls; this trait lets one
+/// [`channel`] serve both. Slices also get an initial capacity and may grow.
+pub trait Payload: Debug + IceoryxSend + 'static {
+    fn create<H: Debug + ZeroCopySend>(
+        builder: ServiceBuilder<Self, H>,
+    ) -> Result<DataService<Self, H>, PublishSubscribeCreateError>;
+
+    fn open<H: Debug + ZeroCopySend>(
+        builder: ServiceBuilder<Self, H>,
+    ) -> Result<DataService<Self, H>, PublishSubscribeOpenError>;
+
     fn configure<H: Debug + ZeroCopySend>(
-        builder: iceoryx2::service::port_factory::publisher::PortFactoryPublisher<'_, Ipc, Self, H>,
+        builder: PublisherBuilder<'_, Self, H>,
         max_slice_len: usize,
-    ) -> Result<Publisher<Ipc, Self, H>, iceoryx2::port::publisher::PublisherCreateError>;
+    ) -> Result<Publisher<Ipc, Self, H>, PublisherCreateError>;
 }
 
-impl<T: Debug + ZeroCopySend + 'static> SliceCapacity for [T] {
+/// `create` and `open` of a [`Payload`] impl: the same words, but a different iceoryx2
+/// impl for slices and for fixed-size payloads.
+macro_rules! create_and_open {
+    () => {
+        fn create<H: Debug + ZeroCopySend>(
+            builder: ServiceBuilder<Self, H>,
+        ) -> Result<DataService<Self, H>, PublishSubscribeCreateError> {
+            builder.create()
+        }
+
+        fn open<H: Debug + ZeroCopySend>(
+            builder: ServiceBuilder<Self, H>,
+        ) -> Result<DataService<Self, H>, PublishSubscribeOpenError> {
+            builder.open()
+        }
+    };
+}
+
+impl<T: Debug + ZeroCopySend + 'static> Payload for [T] {
+    create_and_open!();
+
     fn configure<H: Debug + ZeroCopySend>(
-        builder: iceoryx2::service::port_factory::publisher::PortFactoryPublisher<'_, Ipc, Self, H>,
+        builder: PublisherBuilder<'_, Self, H>,
         max_slice_len: usize,
-    ) -> Result<Publisher<Ipc, Self, H>, iceoryx2::port::publisher::PublisherCreateError> {
+    ) -> Result<Publisher<Ipc, Self, H>, PublisherCreateError> {
         builder
             .initial_max_slice_len(max_slice_len.max(1))
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
@@ -405,11 +441,13 @@ impl<T: Debug + ZeroCopySend + 'static> SliceCapacity for [T] {
 
 macro_rules! sized_payload {
     ($($t:ty),*) => {$(
-        impl SliceCapacity for $t {
+        impl Payload for $t {
+            create_and_open!();
+
             fn configure<H: Debug + ZeroCopySend>(
-                builder: iceoryx2::service::port_factory::publisher::PortFactoryPublisher<'_, Ipc, Self, H>,
+                builder: PublisherBuilder<'_, Self, H>,
                 _max_slice_len: usize,
-            ) -> Result<Publisher<Ipc, Self, H>, iceoryx2::port::publisher::PublisherCreateError> {
+            ) -> Result<Publisher<Ipc, Self, H>, PublisherCreateError> {
                 builder.backpressure_strategy(BackpressureStrategy::RetryUntilDelivered).create()
             }
         }
@@ -483,14 +521,9 @@ impl<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend> Receiver<[T], H
     }
 }
 
-impl<H: Debug + ZeroCopySend> Receiver<LearnerReport, H> {
-    pub fn receive(&self) -> Result<Option<Sample<Ipc, LearnerReport, H>>, WireError> {
-        self.subscriber.receive().map_err(failed("receive"))
-    }
-}
-
-impl<H: Debug + ZeroCopySend> Receiver<WorkerReport, H> {
-    pub fn receive(&self) -> Result<Option<Sample<Ipc, WorkerReport, H>>, WireError> {
+/// Fixed-size payloads (the reports).
+impl<P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend> Receiver<P, H> {
+    pub fn receive(&self) -> Result<Option<Sample<Ipc, P, H>>, WireError> {
         self.subscriber.receive().map_err(failed("receive"))
     }
 }
