@@ -2,6 +2,8 @@
 
 use std::fmt;
 
+use gprl_wire::checkpoint::CheckpointError;
+
 /// An error caused by the user's input (arguments, files, configuration): exit status 2.
 #[derive(Debug)]
 pub struct BadInput(pub String);
@@ -19,16 +21,25 @@ pub fn bad_input(reason: impl Into<String>) -> anyhow::Error {
     anyhow::Error::new(BadInput(reason.into()))
 }
 
+/// Whether `cause` blames the user's input: a [`BadInput`], or a checkpoint file that was
+/// read and refused (truncated, corrupted, not a checkpoint, another format version). A
+/// checkpoint that could not be written or read (I/O) is a failure of the run, not input.
+fn is_bad_input(cause: &(dyn std::error::Error + 'static)) -> bool {
+    cause.is::<BadInput>()
+        || cause.downcast_ref::<CheckpointError>().is_some_and(|err| {
+            !matches!(
+                err,
+                CheckpointError::Io { .. } | CheckpointError::Encode { .. }
+            )
+        })
+}
+
 /// Print the error and exit with the status its kind calls for.
 pub fn exit_with(result: anyhow::Result<()>) -> ! {
     match result {
         Ok(()) => std::process::exit(0),
         Err(err) => {
-            let status = if err.chain().any(|cause| cause.is::<BadInput>()) {
-                2
-            } else {
-                1
-            };
+            let status = if err.chain().any(is_bad_input) { 2 } else { 1 };
             // One line: the whole cause chain joined, as `anyhow`'s alternate form prints it.
             eprintln!("error: {err:#}");
             std::process::exit(status)
