@@ -82,6 +82,61 @@ fn failed<E: Debug>(action: &'static str) -> impl FnOnce(E) -> WireError {
     move |e| WireError::ipc(action, e)
 }
 
+/// Every service's ports are sized by the launcher from the worker count.
+const PORTS_ADVICE: &str = "the launcher sizes every service for `run.workers`, so more \
+    processes of this run hold a place than it has workers: one that should have exited \
+    (look for processes with this `--run-id`), or services started by hand with another \
+    worker count";
+
+/// The iceoryx2 errors that report a limit reached, by their variant names: the limit in
+/// the words of [`Sizing`] and what to change.
+const LIMITS: &[(&str, &str, &str)] = &[
+    ("ExceedsMaxSupportedPublishers", "publishers", PORTS_ADVICE),
+    (
+        "ExceedsMaxSupportedSubscribers",
+        "subscribers",
+        PORTS_ADVICE,
+    ),
+    ("ExceedsMaxSupportedNotifiers", "notifiers", PORTS_ADVICE),
+    ("ExceedsMaxSupportedListeners", "listeners", PORTS_ADVICE),
+    (
+        "ExceedsMaxNumberOfNodes",
+        "nodes (2 per worker + 4)",
+        PORTS_ADVICE,
+    ),
+    (
+        "ExceedsMaxLoans",
+        "publisher loans",
+        "a sender holds more unsent samples than it may (a bug in the sending service)",
+    ),
+    (
+        "ExceedsMaxBorrows",
+        "borrowed samples",
+        "a receiver holds more samples than the service allows (a bug in the receiving \
+         service: it must drop samples before it receives more)",
+    ),
+    (
+        "ExceedsMaxLoanSize",
+        "sample size",
+        "a message is larger than its publisher was made for (an episode longer than the \
+         environment's step limit, or a snapshot that outgrew its segment)",
+    ),
+    (
+        "InsufficientMemory",
+        "shared memory",
+        "/dev/shm is full: run fewer workers or environments per worker, or give /dev/shm \
+         more room (docker: --shm-size)",
+    ),
+];
+
+/// The limit and the advice for an iceoryx2 error, from its debug form.
+pub fn limit_reached(detail: &str) -> Option<(&'static str, &'static str)> {
+    LIMITS
+        .iter()
+        .find(|(variant, _, _)| detail.contains(variant))
+        .map(|&(_, limit, advice)| (limit, advice))
+}
+
 /// How the launcher sizes one data service (every other process inherits it). The limits
 /// are fixed at creation: a process that needs more ports than these is refused.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -162,6 +217,138 @@ impl Limits {
             safe_overflow: true,
         }
     }
+}
+
+/// Samples a publisher may hold loaned at once (iceoryx2's default, which every sender
+/// keeps).
+const PUBLISHER_LOANS: u128 = 2;
+/// Bytes beside the data segments: each service's static and dynamic configuration, its
+/// event service, and a connection file per publisher-subscriber pair. Measured: a 4-worker
+/// run has about 360 kB of them.
+const FIXED_OVERHEAD: u128 = 128 * 1024;
+const PER_WORKER_OVERHEAD: u128 = 64 * 1024;
+
+/// The size of a policy snapshot assumed when the caller does not know it: GP Q-learning's
+/// at its default budget of 300 basis vectors encodes about 1.45 MB (basis, α, C and Q), the
+/// largest of the algorithms; the other snapshots are a few kB.
+pub const DEFAULT_SNAPSHOT_BYTES: usize = 3 << 19;
+
+impl Sizing {
+    /// Bytes of the data segment of one publisher whose samples take `sample` bytes each:
+    /// iceoryx2 preallocates a sample for every place one can be (every subscriber's buffer
+    /// and borrowed samples, the history, the publisher's own loans).
+    fn segment(&self, sample: u128) -> u128 {
+        let samples = self.subscribers as u128 * (self.buffer + self.borrowed) as u128
+            + self.history as u128
+            + PUBLISHER_LOANS;
+        samples * sample
+    }
+}
+
+/// Bytes of one sample of `elements` payload values of type `T` behind a user header `H`,
+/// laid out as iceoryx2 does: its own header, the user header, the payload, each aligned.
+fn sample_bytes<T, H>(elements: u128) -> u128 {
+    let align = |n: u128, to: usize| n.div_ceil(to as u128) * to as u128;
+    let header = std::mem::size_of::<iceoryx2::service::header::publish_subscribe::Header>();
+    let max_align = std::mem::align_of::<T>()
+        .max(std::mem::align_of::<H>())
+        .max(8);
+    let headers =
+        align(header as u128, std::mem::align_of::<H>()) + std::mem::size_of::<H>() as u128;
+    let payload = align(headers, std::mem::align_of::<T>())
+        + align(std::mem::size_of::<T>() as u128, std::mem::align_of::<T>()) * elements;
+    align(payload, max_align)
+}
+
+impl Limits {
+    /// Bytes of shared memory (apparent file sizes in `/dev/shm`) the run's services take
+    /// once every process holds its ports, with policy snapshots of `snapshot_bytes`.
+    /// iceoryx2 maps the files sparse and touches pages as samples are written, so a run
+    /// whose need exceeds the free space starts, then dies of SIGBUS when it reaches it.
+    pub fn shared_memory_need(&self, snapshot_bytes: usize) -> u64 {
+        let workers = u128::from(self.workers);
+        let envs = u128::from(self.envs_per_worker);
+        let steps = self.max_episode_steps as u128 + 1;
+        let snapshot = (snapshot_bytes.max(1) as u128).next_power_of_two();
+        // (publishers, their sizing, bytes of one sample)
+        let segments = [
+            (
+                workers,
+                self.episode_sizing(),
+                sample_bytes::<Step, EpisodeHeader>(steps),
+            ),
+            (
+                1,
+                self.snapshot_sizing(),
+                sample_bytes::<u8, SnapshotHeader>(snapshot),
+            ),
+            (
+                workers,
+                self.sim_line_sizing(),
+                sample_bytes::<SimCommand, SimHeader>(envs),
+            ),
+            (
+                workers,
+                self.sim_line_sizing(),
+                sample_bytes::<EnvReport, SimHeader>(envs),
+            ),
+            (
+                1,
+                self.learner_report_sizing(),
+                sample_bytes::<LearnerReport, ()>(1),
+            ),
+            (
+                workers,
+                self.worker_report_sizing(),
+                sample_bytes::<WorkerReport, ()>(1),
+            ),
+        ];
+        let data: u128 = segments
+            .iter()
+            .map(|(publishers, sizing, sample)| publishers * sizing.segment(*sample))
+            .sum();
+        // The snapshot publisher's slices grow in powers of two; while a grown segment
+        // takes over, its predecessor of half the size may still be held.
+        let grown_snapshot = self
+            .snapshot_sizing()
+            .segment(sample_bytes::<u8, SnapshotHeader>(snapshot / 2));
+        let need = data + grown_snapshot + FIXED_OVERHEAD + workers * PER_WORKER_OVERHEAD;
+        u64::try_from(need).unwrap_or(u64::MAX)
+    }
+}
+
+/// Refuse a run that needs `need` bytes of shared memory where only `free` are free, with
+/// a message that says what to change.
+pub fn check_shared_memory(limits: &Limits, need: u64, free: u64) -> Result<(), WireError> {
+    if need <= free {
+        return Ok(());
+    }
+    Err(WireError::SharedMemoryTooSmall {
+        need_mib: mib(need),
+        free_mib: mib(free),
+        workers: limits.workers,
+        envs_per_worker: limits.envs_per_worker,
+        max_episode_steps: limits.max_episode_steps,
+        // Room for the run and as much again for everything else on the host.
+        suggested_mib: need.saturating_mul(2).div_ceil(1 << 20).max(64),
+    })
+}
+
+fn mib(bytes: u64) -> f64 {
+    bytes as f64 / f64::from(1 << 20)
+}
+
+/// Bytes free for an unprivileged user in the file system at `path` (`/dev/shm`), or
+/// `None` where there is none to ask.
+pub fn free_bytes(path: &std::path::Path) -> Option<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let path = std::ffi::CString::new(path.as_os_str().as_bytes()).ok()?;
+    // SAFETY: statvfs writes into the zeroed struct we own; the path is NUL-terminated.
+    let mut stats: libc::statvfs = unsafe { std::mem::zeroed() };
+    if unsafe { libc::statvfs(path.as_ptr(), &mut stats) } != 0 {
+        return None;
+    }
+    Some(stats.f_bavail.saturating_mul(stats.f_frsize))
 }
 
 /// Create (with `sizing`) or open the data service `name` and its event service, which
@@ -310,11 +497,26 @@ pub struct RunServices {
 }
 
 impl RunServices {
+    /// Create the run's services, assuming snapshots of [`DEFAULT_SNAPSHOT_BYTES`].
     pub fn create(
         node: &Node<Ipc>,
         names: &ServiceNames,
         limits: Limits,
     ) -> Result<Self, WireError> {
+        Self::create_for_snapshots(node, names, limits, DEFAULT_SNAPSHOT_BYTES)
+    }
+
+    /// Create the run's services, first checking that `/dev/shm` has room for what they
+    /// will take with snapshots of `snapshot_bytes` ([`Limits::shared_memory_need`]).
+    pub fn create_for_snapshots(
+        node: &Node<Ipc>,
+        names: &ServiceNames,
+        limits: Limits,
+        snapshot_bytes: usize,
+    ) -> Result<Self, WireError> {
+        if let Some(free) = free_bytes(std::path::Path::new("/dev/shm")) {
+            check_shared_memory(&limits, limits.shared_memory_need(snapshot_bytes), free)?;
+        }
         let access = Access::Create(limits);
         let sims = (0..limits.workers)
             .map(|w| {
@@ -525,5 +727,182 @@ impl<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend> Receiver<[T], H
 impl<P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend> Receiver<P, H> {
     pub fn receive(&self) -> Result<Option<Sample<Ipc, P, H>>, WireError> {
         self.subscriber.receive().map_err(failed("receive"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::run::{self, RunId};
+
+    const LIMITS: Limits = Limits {
+        workers: 3,
+        envs_per_worker: 5,
+        max_episode_steps: 200,
+    };
+
+    #[test]
+    fn a_run_that_fits_passes_and_one_that_does_not_is_told_what_to_change() {
+        assert!(check_shared_memory(&LIMITS, 10 << 20, 10 << 20).is_ok());
+        let refused = check_shared_memory(&LIMITS, 100 << 20, 30 << 20).expect_err("too big");
+        let message = refused.to_string();
+        for part in [
+            "needs about 100.0 MiB",
+            "30.0 MiB are free",
+            "run.workers = 3",
+            "run.envs_per_worker = 5",
+            "200 steps",
+            "--shm-size=200m",
+        ] {
+            assert!(message.contains(part), "`{part}` missing: {message}");
+        }
+    }
+
+    #[test]
+    fn the_need_grows_with_workers_environments_and_episode_length() {
+        let need = |limits: Limits| limits.shared_memory_need(1000);
+        let base = need(LIMITS);
+        for bigger in [
+            Limits {
+                workers: 6,
+                ..LIMITS
+            },
+            Limits {
+                envs_per_worker: 500,
+                ..LIMITS
+            },
+            Limits {
+                max_episode_steps: 2000,
+                ..LIMITS
+            },
+        ] {
+            assert!(need(bigger) > base, "{bigger:?}");
+        }
+        assert!(LIMITS.shared_memory_need(2 << 20) > base);
+        // Absurd configurations saturate instead of overflowing.
+        let absurd = Limits {
+            workers: u32::MAX,
+            envs_per_worker: u32::MAX,
+            max_episode_steps: usize::MAX,
+        };
+        assert_eq!(absurd.shared_memory_need(usize::MAX), u64::MAX);
+    }
+
+    /// Run `test` with a fresh run's node and names, then check that the run left nothing.
+    fn in_a_run(test: impl FnOnce(RunId, &RunNode, &ServiceNames)) {
+        let run = RunId::fresh();
+        let names = ServiceNames::new(run);
+        {
+            let node = run::node(run, "launcher").expect("node");
+            test(run, &node, &names);
+        }
+        run::release_domain(run).expect("release");
+        assert_eq!(run::leftover_files(run), Vec::<std::path::PathBuf>::new());
+    }
+
+    /// Apparent bytes of the run's files in /dev/shm.
+    fn shm_bytes(run: RunId) -> u64 {
+        run::leftover_files(run)
+            .iter()
+            .filter(|path| path.starts_with("/dev/shm"))
+            .filter_map(|path| std::fs::metadata(path).ok())
+            .map(|meta| meta.len())
+            .sum()
+    }
+
+    #[test]
+    fn the_estimate_covers_what_the_services_take_without_doubling_it() {
+        in_a_run(|run, node, names| {
+            let services = RunServices::create(node, names, LIMITS).expect("services");
+            // Every port every process of the run opens, at the slice lengths they use.
+            let snapshot_bytes = 1 << 16;
+            let steps = LIMITS.max_episode_steps + 1;
+            let envs = LIMITS.envs_per_worker as usize;
+            let mut ports: Vec<Box<dyn std::any::Any>> = Vec::new();
+            for (requests, responses) in &services.sims {
+                ports.push(Box::new(requests.sender(envs).expect("sender")));
+                ports.push(Box::new(requests.receiver().expect("receiver")));
+                ports.push(Box::new(responses.sender(envs).expect("sender")));
+                ports.push(Box::new(responses.receiver().expect("receiver")));
+                ports.push(Box::new(services.episodes.sender(steps).expect("sender")));
+                ports.push(Box::new(services.snapshots.receiver().expect("receiver")));
+                ports.push(Box::new(services.worker_reports.sender(1).expect("sender")));
+            }
+            ports.push(Box::new(services.episodes.receiver().expect("receiver")));
+            let snapshots = services.snapshots.sender(snapshot_bytes).expect("sender");
+            ports.push(Box::new(
+                services.learner_reports.sender(1).expect("sender"),
+            ));
+            ports.push(Box::new(
+                services.learner_reports.receiver().expect("receiver"),
+            ));
+            ports.push(Box::new(
+                services.worker_reports.receiver().expect("receiver"),
+            ));
+
+            let taken = shm_bytes(run);
+            let estimate = LIMITS.shared_memory_need(snapshot_bytes);
+            // The snapshot estimate allows for a grown segment beside its predecessor: add
+            // what that half-size predecessor would take.
+            let predecessor = LIMITS
+                .snapshot_sizing()
+                .segment(sample_bytes::<u8, SnapshotHeader>(
+                    snapshot_bytes as u128 / 2,
+                ));
+            assert!(estimate >= taken, "estimate {estimate} < taken {taken}");
+            assert!(
+                (estimate as f64) < 1.3 * (taken as f64 + predecessor as f64),
+                "estimate {estimate} is far above taken {taken}"
+            );
+            drop((ports, snapshots));
+        });
+    }
+
+    #[test]
+    fn an_absurdly_large_run_is_refused_before_any_service_exists() {
+        in_a_run(|_, node, names| {
+            let limits = Limits {
+                workers: 2,
+                envs_per_worker: 1_000_000_000,
+                max_episode_steps: 200,
+            };
+            let refused = RunServices::create(node, names, limits).expect_err("refused");
+            assert!(
+                matches!(refused, WireError::SharedMemoryTooSmall { .. }),
+                "{refused}"
+            );
+            assert!(refused
+                .to_string()
+                .contains("run.envs_per_worker = 1000000000"));
+            assert!(
+                episodes(node, names, Access::Open).is_err(),
+                "no service was made"
+            );
+        });
+    }
+
+    #[test]
+    fn a_port_beyond_a_service_limit_names_the_limit() {
+        in_a_run(|_, node, names| {
+            let limits = Limits {
+                workers: 1,
+                ..LIMITS
+            };
+            let services = RunServices::create(node, names, limits).expect("services");
+            let _first = services
+                .episodes
+                .sender(10)
+                .expect("the worker's publisher");
+            let refused = services
+                .episodes
+                .sender(10)
+                .expect_err("a second publisher");
+            let message = refused.to_string();
+            assert!(
+                message.contains("the publishers limit is reached")
+                    && message.contains("run.workers"),
+                "{message}"
+            );
+        });
     }
 }
