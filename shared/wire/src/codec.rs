@@ -10,7 +10,7 @@ use gprl_rl::Episode;
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
-use crate::messages::{wire_state, EpisodeHeader, Step, MAX_STATE_DIM};
+use crate::messages::{wire_state, EpisodeHeader, Step, EPISODE_FORMAT, MAX_STATE_DIM};
 use crate::WireError;
 
 /// Why an episode sample was refused.
@@ -28,6 +28,8 @@ pub enum RefusedEpisode {
     WrongRun { expected: u64, got: u64 },
     #[error("an empty episode (no action taken)")]
     Empty,
+    #[error("episode format {got}, this gprl reads format {EPISODE_FORMAT}")]
+    Format { got: u32 },
 }
 
 /// The header of `episode` as it goes on the wire.
@@ -40,6 +42,7 @@ pub fn episode_header(
         return Err(WireError::StateTooLarge(episode.state_dim));
     }
     Ok(EpisodeHeader {
+        format: EPISODE_FORMAT,
         run_id,
         worker: episode.worker,
         state_dim: episode.state_dim as u32,
@@ -75,6 +78,9 @@ pub fn read_episode(
     steps: &[Step],
     run_id: u64,
 ) -> Result<Episode, RefusedEpisode> {
+    if header.format != EPISODE_FORMAT {
+        return Err(RefusedEpisode::Format { got: header.format });
+    }
     if header.run_id != run_id {
         return Err(RefusedEpisode::WrongRun {
             expected: run_id,
@@ -203,6 +209,16 @@ mod tests {
             read_episode(&header, &bad, 7),
             Err(RefusedEpisode::Return { .. })
         ));
+        let future = EpisodeHeader {
+            format: EPISODE_FORMAT + 1,
+            ..header
+        };
+        assert_eq!(
+            read_episode(&future, &steps, 7),
+            Err(RefusedEpisode::Format {
+                got: EPISODE_FORMAT + 1
+            })
+        );
         let wide = EpisodeHeader {
             state_dim: 9,
             ..header

@@ -21,11 +21,17 @@ pub fn wire_state(state: &[f64]) -> WireState {
     slot
 }
 
+/// The layout version of [`EpisodeHeader`] and [`Step`]; bumped when either changes.
+pub const EPISODE_FORMAT: u32 = 1;
+
 /// What travels in front of an episode's steps.
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("gprl::EpisodeHeader")]
 #[repr(C)]
 pub struct EpisodeHeader {
+    /// The layout of header and steps ([`EPISODE_FORMAT`]): a process built from other
+    /// sources is refused, not misread.
+    pub format: u32,
     /// The run the episode belongs to (guards against a stale process of another run).
     pub run_id: u64,
     pub worker: u32,
