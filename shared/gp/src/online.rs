@@ -82,7 +82,10 @@ pub(crate) struct Scratch {
     pub u: Vec<f64>,
     pub v: Vec<f64>,
     pub w: Vec<f64>,
-    /// The diagonal of Q after the last basis change, when the update computed it.
+    /// The diagonal of C, read off during the product Ck (contiguous, unlike C's).
+    pub c_diag: Vec<f64>,
+    /// The diagonal of Q, read off during Qk and kept up to date through a basis change
+    /// while `q_diag_valid` (the pruning check reads it).
     pub q_diag: Vec<f64>,
     pub q_diag_valid: bool,
 }
@@ -96,6 +99,7 @@ impl Scratch {
             &mut self.u,
             &mut self.v,
             &mut self.w,
+            &mut self.c_diag,
             &mut self.q_diag,
         ] {
             if v.len() < n {
@@ -125,6 +129,15 @@ pub struct OnlineGp<K = SquaredExp> {
     /// Why the configuration given to `new` is invalid, if it is; every update refuses.
     pub(crate) config_error: Option<GpError>,
     pub(crate) scratch: Scratch,
+}
+
+/// A forgetting factor must be in [0, 1].
+fn check_forgetting(lambda: f64) -> Result<(), GpError> {
+    if lambda.is_finite() && (0.0..=1.0).contains(&lambda) {
+        Ok(())
+    } else {
+        Err(GpError::InvalidForgetting(lambda))
+    }
 }
 
 /// Check the noise variance and the sparsity settings.
@@ -273,10 +286,10 @@ impl<K: Kernel> OnlineGp<K> {
 
     /// Forgetting: C ← λC pulls the posterior covariance back toward the prior
     /// (λ = 1 keeps everything, λ = 0 forgets all certainty but keeps the mean).
+    /// Before an update, [`OnlineGp::update_forgetting`] does the same without a pass of
+    /// its own.
     pub fn scale_covariance(&mut self, lambda: f64) -> Result<(), GpError> {
-        if !(lambda.is_finite() && (0.0..=1.0).contains(&lambda)) {
-            return Err(GpError::InvalidForgetting(lambda));
-        }
+        check_forgetting(lambda)?;
         self.c.scale(lambda);
         Ok(())
     }
@@ -291,6 +304,20 @@ impl<K: Kernel> OnlineGp<K> {
 
     /// Fold in one observation y at x.
     pub fn update(&mut self, x: &[f64], y: f64) -> Result<(), GpError> {
+        self.fold_in(x, y, 1.0)
+    }
+
+    /// Forgetting, then an update: C ← λC, then fold in y at x — the same as
+    /// [`OnlineGp::scale_covariance`] followed by [`OnlineGp::update`] up to rounding, but
+    /// λ rides along in the update's passes over C (Ck is computed from the unscaled C
+    /// and scaled, the rank update writes λC + …), so forgetting costs O(m), not a pass.
+    pub fn update_forgetting(&mut self, x: &[f64], y: f64, lambda: f64) -> Result<(), GpError> {
+        check_forgetting(lambda)?;
+        self.fold_in(x, y, lambda)
+    }
+
+    /// The update with C replaced by λC first (λ = 1: plain update).
+    fn fold_in(&mut self, x: &[f64], y: f64, lambda: f64) -> Result<(), GpError> {
         if let Some(err) = &self.config_error {
             return Err(err.clone());
         }
@@ -306,10 +333,23 @@ impl<K: Kernel> OnlineGp<K> {
         }
         let m = self.basis_len();
         self.kernel_vector(x);
-        let Scratch { k, ck, e, .. } = &mut self.scratch;
-        match self.sparsity {
-            Sparsity::Exact => self.c.mul_vec(k, ck),
-            Sparsity::Budget { .. } => SymMatrix::mul_vec_pair(&self.c, &self.q, k, ck, e),
+        let Scratch {
+            k,
+            ck,
+            e,
+            c_diag,
+            q_diag,
+            ..
+        } = &mut self.scratch;
+        self.c.mul_vec(k, ck, c_diag);
+        if lambda != 1.0 {
+            for (v, d) in ck[..m].iter_mut().zip(&mut c_diag[..m]) {
+                *v *= lambda;
+                *d *= lambda;
+            }
+        }
+        if let Sparsity::Budget { .. } = self.sparsity {
+            self.q.mul_vec(k, e, q_diag);
         }
         let mean = dot(&k[..m], &self.alpha);
         let latent_var = (kstar + dot(&k[..m], &ck[..m])).max(0.0);
@@ -317,7 +357,7 @@ impl<K: Kernel> OnlineGp<K> {
         let q = (y - mean) / denom;
         let r = -1.0 / denom;
         match self.sparsity {
-            Sparsity::Exact => self.full_update_exact(q, r, x),
+            Sparsity::Exact => self.extend_alpha_c(lambda, q, r, x),
             Sparsity::Budget {
                 max_basis,
                 novelty_tol,
@@ -325,12 +365,12 @@ impl<K: Kernel> OnlineGp<K> {
                 let Scratch { k, e, .. } = &self.scratch;
                 let gamma = kstar - dot(&k[..m], &e[..m]);
                 if gamma < novelty_tol * kstar {
-                    self.reduced_update(q, r, gamma.max(0.0));
+                    self.reduced_update(lambda, q, r, gamma.max(0.0));
                 } else if m < max_basis {
-                    self.full_update_budget(q, r, gamma, x);
+                    self.full_update_budget(lambda, q, r, gamma, x);
                     self.after_basis_change();
                 } else {
-                    self.replace_or_project(q, r, gamma, x);
+                    self.replace_or_project(lambda, q, r, gamma, x);
                     self.after_basis_change();
                 }
             }
@@ -352,8 +392,9 @@ impl<K: Kernel> OnlineGp<K> {
         self.stats.full_updates += 1;
     }
 
-    /// α ← [α; 0] + q s, C ← [C 0; 0 0] + r s sᵀ with s = [Ck; 1]; `scratch.ck` holds Ck.
-    fn extend_alpha_c(&mut self, q: f64, r: f64, x: &[f64]) {
+    /// α ← [α; 0] + q s, C ← [λC 0; 0 0] + r s sᵀ with s = [Ck; 1]; `scratch.ck` holds
+    /// Ck (of λC).
+    fn extend_alpha_c(&mut self, lambda: f64, q: f64, r: f64, x: &[f64]) {
         let m = self.basis_len();
         let s = &mut self.scratch.ck;
         s[m] = 1.0;
@@ -362,29 +403,38 @@ impl<K: Kernel> OnlineGp<K> {
             *a += q * si;
         }
         self.c.grow();
-        self.c.add_outer([r], [&s[..=m]]);
+        self.c.scale_add_outer(lambda, [r], [&s[..=m]]);
         self.basis.extend_from_slice(x);
         self.stats.full_updates += 1;
     }
 
-    fn full_update_exact(&mut self, q: f64, r: f64, x: &[f64]) {
-        self.extend_alpha_c(q, r, x);
-    }
-
     /// Full update in budget mode: also Q ← [Q 0; 0 0] + γ⁻¹ [ê; −1][ê; −1]ᵀ.
-    pub(crate) fn full_update_budget(&mut self, q: f64, r: f64, gamma: f64, x: &[f64]) {
+    /// `scratch.q_diag` holds diag(Q) and stays valid (for the pruning check).
+    pub(crate) fn full_update_budget(
+        &mut self,
+        lambda: f64,
+        q: f64,
+        r: f64,
+        gamma: f64,
+        x: &[f64],
+    ) {
         let m = self.basis_len();
-        self.extend_alpha_c(q, r, x);
-        let e = &mut self.scratch.e;
+        self.extend_alpha_c(lambda, q, r, x);
+        let Scratch { e, q_diag, .. } = &mut self.scratch;
         e[m] = -1.0;
+        for (d, ei) in q_diag[..=m].iter_mut().zip(&e[..=m]) {
+            *d += ei * ei / gamma;
+        }
+        q_diag[m] = 1.0 / gamma;
+        self.scratch.q_diag_valid = true;
         self.q.grow();
-        self.q.add_outer([1.0 / gamma], [&e[..=m]]);
+        self.q.add_outer([1.0 / gamma], [&self.scratch.e[..=m]]);
         self.stats.changes_since_refactor += 1;
     }
 
-    /// Reduced update: s = Ck + ê, η = 1/(1 + γ r), α ← α + η q s, C ← C + η r s sᵀ.
-    /// `scratch.ck` holds Ck and `scratch.e` holds ê.
-    pub(crate) fn reduced_update(&mut self, q: f64, r: f64, gamma: f64) {
+    /// Reduced update: s = Ck + ê, η = 1/(1 + γ r), α ← α + η q s, C ← λC + η r s sᵀ.
+    /// `scratch.ck` holds Ck (of λC) and `scratch.e` holds ê.
+    pub(crate) fn reduced_update(&mut self, lambda: f64, q: f64, r: f64, gamma: f64) {
         let m = self.basis_len();
         let Scratch { ck, e, .. } = &mut self.scratch;
         for (s, ei) in ck[..m].iter_mut().zip(&e[..m]) {
@@ -394,7 +444,7 @@ impl<K: Kernel> OnlineGp<K> {
         for (a, s) in self.alpha.iter_mut().zip(&ck[..m]) {
             *a += eta * q * s;
         }
-        self.c.add_outer([eta * r], [&ck[..m]]);
+        self.c.scale_add_outer(lambda, [eta * r], [&ck[..m]]);
         self.stats.reduced_updates += 1;
     }
 

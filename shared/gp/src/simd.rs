@@ -33,6 +33,117 @@ impl MulAdd for Separate {
     }
 }
 
+/// Four f64 lanes, for the loops whose shape the auto-vectoriser gets wrong (it packs
+/// the blocked kernels of `sym.rs` across columns instead of rows, with shuffles).
+/// [`Separate`] is plain arrays; [`Fused`] is one AVX2 register.
+pub(crate) trait Lanes: MulAdd {
+    type V: Copy;
+    fn load(s: &[f64; 4]) -> Self::V;
+    fn store(v: Self::V, s: &mut [f64; 4]);
+    fn splat(x: f64) -> Self::V;
+    /// a·b + c lane by lane.
+    fn fma(a: Self::V, b: Self::V, c: Self::V) -> Self::V;
+    fn mul(a: Self::V, b: Self::V) -> Self::V;
+    /// (v₀ + v₂) + (v₁ + v₃).
+    fn sum(v: Self::V) -> f64;
+}
+
+impl Lanes for Separate {
+    type V = [f64; 4];
+    #[inline(always)]
+    fn load(s: &[f64; 4]) -> [f64; 4] {
+        *s
+    }
+    #[inline(always)]
+    fn store(v: [f64; 4], s: &mut [f64; 4]) {
+        *s = v;
+    }
+    #[inline(always)]
+    fn splat(x: f64) -> [f64; 4] {
+        [x; 4]
+    }
+    #[inline(always)]
+    fn fma(a: [f64; 4], b: [f64; 4], c: [f64; 4]) -> [f64; 4] {
+        std::array::from_fn(|t| a[t] * b[t] + c[t])
+    }
+    #[inline(always)]
+    fn mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+        std::array::from_fn(|t| a[t] * b[t])
+    }
+    #[inline(always)]
+    fn sum(v: [f64; 4]) -> f64 {
+        (v[0] + v[2]) + (v[1] + v[3])
+    }
+}
+
+// `Fused` is used as a type argument only by the `wide` functions that `dispatch!`
+// defines, which run only after `has_avx2_fma()` said yes: that is what makes the
+// intrinsics below sound to call.
+#[cfg(target_arch = "x86_64")]
+impl Lanes for Fused {
+    type V = std::arch::x86_64::__m256d;
+    #[inline(always)]
+    fn load(s: &[f64; 4]) -> Self::V {
+        // SAFETY: AVX is available (see above); `s` holds 4 readable f64 (unaligned load).
+        unsafe { std::arch::x86_64::_mm256_loadu_pd(s.as_ptr()) }
+    }
+    #[inline(always)]
+    fn store(v: Self::V, s: &mut [f64; 4]) {
+        // SAFETY: as in `load`, with 4 writable f64.
+        unsafe { std::arch::x86_64::_mm256_storeu_pd(s.as_mut_ptr(), v) }
+    }
+    #[inline(always)]
+    fn splat(x: f64) -> Self::V {
+        // SAFETY: AVX is available (see above).
+        unsafe { std::arch::x86_64::_mm256_set1_pd(x) }
+    }
+    #[inline(always)]
+    fn fma(a: Self::V, b: Self::V, c: Self::V) -> Self::V {
+        // SAFETY: FMA is available (see above).
+        unsafe { std::arch::x86_64::_mm256_fmadd_pd(a, b, c) }
+    }
+    #[inline(always)]
+    fn mul(a: Self::V, b: Self::V) -> Self::V {
+        // SAFETY: AVX is available (see above).
+        unsafe { std::arch::x86_64::_mm256_mul_pd(a, b) }
+    }
+    #[inline(always)]
+    fn sum(v: Self::V) -> f64 {
+        let mut lanes = [0.0; 4];
+        Self::store(v, &mut lanes);
+        (lanes[0] + lanes[2]) + (lanes[1] + lanes[3])
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+impl Lanes for Fused {
+    type V = [f64; 4];
+    #[inline(always)]
+    fn load(s: &[f64; 4]) -> [f64; 4] {
+        *s
+    }
+    #[inline(always)]
+    fn store(v: [f64; 4], s: &mut [f64; 4]) {
+        *s = v;
+    }
+    #[inline(always)]
+    fn splat(x: f64) -> [f64; 4] {
+        [x; 4]
+    }
+    #[inline(always)]
+    fn fma(a: [f64; 4], b: [f64; 4], c: [f64; 4]) -> [f64; 4] {
+        std::array::from_fn(|t| a[t].mul_add(b[t], c[t]))
+    }
+    #[inline(always)]
+    fn mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+        std::array::from_fn(|t| a[t] * b[t])
+    }
+    #[inline(always)]
+    fn sum(v: [f64; 4]) -> f64 {
+        (v[0] + v[2]) + (v[1] + v[3])
+    }
+}
+
 /// Whether the AVX2 + FMA versions can run (the check is cached by std).
 #[inline]
 pub(crate) fn has_avx2_fma() -> bool {

@@ -17,19 +17,31 @@ impl<K: Kernel> OnlineGp<K> {
     /// Basis full and x novel: score every vector of the model that the full update
     /// would give (O(m), before doing any O(m²) work) and drop the lowest. If that is
     /// the new point, the outcome is the reduced update; otherwise the new point takes
-    /// the deleted vector's slot in one fused pass over C and over Q.
-    /// `scratch.k`, `scratch.ck`, `scratch.e` hold k, Ck and Qk.
-    pub(crate) fn replace_or_project(&mut self, q: f64, r: f64, gamma: f64, x: &[f64]) {
+    /// the deleted vector's slot in one fused pass over C and over Q. C is taken as λC
+    /// (forgetting folded in). `scratch` holds k, Ck (of λC), Qk and the diagonals of λC
+    /// and Q.
+    pub(crate) fn replace_or_project(
+        &mut self,
+        lambda: f64,
+        q: f64,
+        r: f64,
+        gamma: f64,
+        x: &[f64],
+    ) {
         let m = self.basis_len();
         let mut best = m;
         let mut best_score = q * q / (1.0 / gamma + r);
         {
-            let Scratch { ck, e, q_diag, .. } = &mut self.scratch;
+            let Scratch {
+                ck,
+                e,
+                c_diag,
+                q_diag,
+                ..
+            } = &self.scratch;
             for j in 0..m {
                 let a = self.alpha[j] + q * ck[j];
-                let cjj = self.c.get(j, j) + r * ck[j] * ck[j];
-                // Kept for the pruning check after the replacement (saves a strided pass).
-                q_diag[j] = self.q.get(j, j);
+                let cjj = c_diag[j] + r * ck[j] * ck[j];
                 let qjj = q_diag[j] + e[j] * e[j] / gamma;
                 let score = a * a / (qjj + cjj);
                 if score < best_score {
@@ -40,9 +52,11 @@ impl<K: Kernel> OnlineGp<K> {
         }
         self.stats.deletions += 1;
         if best == m {
-            self.reduced_update(q, r, gamma);
+            self.reduced_update(lambda, q, r, gamma);
+            // Q is unchanged: its diagonal still holds for the pruning check.
+            self.scratch.q_diag_valid = true;
         } else {
-            self.replace(best, q, r, gamma, x);
+            self.replace(lambda, best, q, r, gamma, x);
         }
     }
 
@@ -55,7 +69,9 @@ impl<K: Kernel> OnlineGp<K> {
     ///   Ĉ = C|_{row/col j → 0} + r s̃s̃ᵀ + ũũᵀ/q* − ṽṽᵀ/(q*+c*),
     ///   Q̂ = Q|_{row/col j → 0} + ẽẽᵀ/γ − ũũᵀ/q*,
     ///   α̂ = α|_{j→0} + q s̃ − α'_j ṽ/(q*+c*),  α'_j = α_j + q (Ck)_j.
-    fn replace(&mut self, j: usize, q: f64, r: f64, gamma: f64, x: &[f64]) {
+    /// Here C stands for λC: its column j is scaled as it is taken, and the rank update
+    /// writes λC + ….
+    fn replace(&mut self, lambda: f64, j: usize, q: f64, r: f64, gamma: f64, x: &[f64]) {
         let m = self.basis_len();
         let Scratch {
             ck,
@@ -63,12 +79,13 @@ impl<K: Kernel> OnlineGp<K> {
             u,
             v,
             w,
+            c_diag,
             q_diag,
             ..
         } = &mut self.scratch;
         let (ckj, ej) = (ck[j], e[j]);
-        let q_star = self.q.get(j, j) + ej * ej / gamma;
-        let c_star = self.c.get(j, j) + r * ckj * ckj;
+        let q_star = q_diag[j] + ej * ej / gamma;
+        let c_star = c_diag[j] + r * ckj * ckj;
         let alpha_j = self.alpha[j] + q * ckj;
         ck[j] = 1.0;
         e[j] = -1.0;
@@ -80,7 +97,7 @@ impl<K: Kernel> OnlineGp<K> {
         q_diag[j] = 0.0;
         for i in 0..m {
             u[i] += ej / gamma * e[i];
-            w[i] += r * ckj * ck[i];
+            w[i] = lambda * w[i] + r * ckj * ck[i];
             v[i] = u[i] + w[i];
             // diag(Q̂) = diag(Q|zeroed) + ẽ²/γ − ũ²/q*, for the pruning check.
             q_diag[i] += e[i] * e[i] / gamma - u[i] * u[i] / q_star;
@@ -90,8 +107,11 @@ impl<K: Kernel> OnlineGp<K> {
         for i in 0..m {
             self.alpha[i] += q * ck[i] - alpha_j * v[i] / qc;
         }
-        self.c
-            .add_outer([r, 1.0 / q_star, -1.0 / qc], [&ck[..m], &u[..m], &v[..m]]);
+        self.c.scale_add_outer(
+            lambda,
+            [r, 1.0 / q_star, -1.0 / qc],
+            [&ck[..m], &u[..m], &v[..m]],
+        );
         self.q
             .add_outer([1.0 / gamma, -1.0 / q_star], [&e[..m], &u[..m]]);
         self.scratch.q_diag_valid = true;
@@ -216,9 +236,16 @@ mod tests {
     fn prepare(gp: &mut OnlineGp, x: &[f64], y: f64) -> (f64, f64, f64) {
         let m = gp.basis_len();
         gp.kernel_vector(x);
-        let Scratch { k, ck, e, .. } = &mut gp.scratch;
-        gp.c.mul_vec(k, ck);
-        gp.q.mul_vec(k, e);
+        let Scratch {
+            k,
+            ck,
+            e,
+            c_diag,
+            q_diag,
+            ..
+        } = &mut gp.scratch;
+        gp.c.mul_vec(k, ck, c_diag);
+        gp.q.mul_vec(k, e, q_diag);
         let kstar = gp.kernel.diag(x);
         let var = kstar + dot(&k[..m], &ck[..m]);
         let denom = gp.noise_var + var;
@@ -255,12 +282,12 @@ mod tests {
         let mut added = base.clone();
         let (q, r, gamma) = prepare(&mut added, &x, y);
         assert!(gamma > 1e-3, "the test point must be novel (γ = {gamma})");
-        added.full_update_budget(q, r, gamma, &x);
+        added.full_update_budget(1.0, q, r, gamma, &x);
         added.delete(added.basis_len() - 1);
 
         let mut reduced = base.clone();
         let (q, r, gamma) = prepare(&mut reduced, &x, y);
-        reduced.reduced_update(q, r, gamma);
+        reduced.reduced_update(1.0, q, r, gamma);
         assert_close(&added, &reduced, 1e-12);
     }
 
@@ -271,12 +298,12 @@ mod tests {
         for j in [0, 7, base.basis_len() - 1] {
             let mut two_step = base.clone();
             let (q, r, gamma) = prepare(&mut two_step, &x, 0.8);
-            two_step.full_update_budget(q, r, gamma, &x);
+            two_step.full_update_budget(1.0, q, r, gamma, &x);
             two_step.delete(j);
 
             let mut fused = base.clone();
             let (q, r, gamma) = prepare(&mut fused, &x, 0.8);
-            fused.replace(j, q, r, gamma, &x);
+            fused.replace(1.0, j, q, r, gamma, &x);
             assert_close(&two_step, &fused, 1e-10);
         }
     }

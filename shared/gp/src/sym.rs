@@ -9,7 +9,7 @@
 //! O(m), and every inner loop runs over a contiguous column with independent
 //! accumulators, so the compiler vectorises it.
 
-use crate::simd::{axpy_dot, dispatch, dot_inline, MulAdd};
+use crate::simd::{axpy_dot, dispatch, dot_inline, Lanes, MulAdd};
 
 /// A symmetric n×n matrix; element (i, j) with i ≥ j lives at `data[i + j * cap]`.
 #[derive(Clone, Debug, PartialEq)]
@@ -118,21 +118,9 @@ impl SymMatrix {
         }
     }
 
-    /// y = A x (x and y of length n).
-    pub fn mul_vec(&self, x: &[f64], y: &mut [f64]) {
-        mul_vec(self.n, self.cap, &self.data, x, y)
-    }
-
-    /// ya = A x and yb = B x in one sweep over both matrices (when they have one
-    /// shape, as C and Q in budget mode do):
-    /// x is loaded once per column for both, and the loop overhead is shared.
-    pub fn mul_vec_pair(a: &SymMatrix, b: &SymMatrix, x: &[f64], ya: &mut [f64], yb: &mut [f64]) {
-        if a.n == b.n && a.cap == b.cap {
-            mul_vec_pair(a.n, a.cap, &a.data, &b.data, x, ya, yb)
-        } else {
-            a.mul_vec(x, ya);
-            b.mul_vec(x, yb);
-        }
+    /// y = A x and the diagonal of A into `diag`, in one pass (x, y, diag of length n).
+    pub fn mul_vec(&self, x: &[f64], y: &mut [f64], diag: &mut [f64]) {
+        mul_vec(self.n, self.cap, &self.data, x, y, diag)
     }
 
     /// xᵀ A x.
@@ -142,6 +130,18 @@ impl SymMatrix {
 
     /// A ← A + Σₜ coefₜ vₜ vₜᵀ in one pass over the lower triangle (1 to 3 terms).
     pub fn add_outer<const K: usize>(&mut self, coef: [f64; K], vecs: [&[f64]; K]) {
+        self.scale_add_outer(1.0, coef, vecs)
+    }
+
+    /// A ← λA + Σₜ coefₜ vₜ vₜᵀ in one pass over the lower triangle (1 to 3 terms): a
+    /// forgetting factor folded into the rank update costs one multiply per element
+    /// instead of a pass of its own. λ = 1 gives exactly [`SymMatrix::add_outer`].
+    pub fn scale_add_outer<const K: usize>(
+        &mut self,
+        lambda: f64,
+        coef: [f64; K],
+        vecs: [&[f64]; K],
+    ) {
         const { assert!(K >= 1 && K <= 3, "add_outer takes 1 to 3 terms") };
         for v in &vecs {
             assert!(
@@ -149,7 +149,7 @@ impl SymMatrix {
                 "rank-k update vector shorter than the matrix"
             );
         }
-        add_outer(self.n, self.cap, &mut self.data, &coef, &vecs)
+        add_outer(self.n, self.cap, &mut self.data, lambda, &coef, &vecs)
     }
 
     /// The lower triangle packed column by column (n(n+1)/2 values).
@@ -193,50 +193,108 @@ impl SymMatrix {
     }
 }
 
+/// Columns the blocked kernels handle together: a row's x and y (or its update-vector
+/// entries) are loaded once per block of columns instead of once per column, which is
+/// what bounds the one-column loops (three loads and a store per two multiply-adds).
+const BLOCK: usize = 4;
+/// Lanes of the explicit accumulators: one AVX2 register.
+const LANES: usize = 4;
+
 dispatch! {
-    fn mul_vec(n: usize, cap: usize, data: &[f64], x: &[f64], y: &mut [f64]) -> () = mul_vec_body
+    fn mul_vec(n: usize, cap: usize, data: &[f64], x: &[f64], y: &mut [f64], diag: &mut [f64]) -> () = mul_vec_body
 }
 
 #[inline(always)]
-fn mul_vec_body<F: MulAdd>(n: usize, cap: usize, data: &[f64], x: &[f64], y: &mut [f64]) {
-    let (x, y) = (&x[..n], &mut y[..n]);
-    y.fill(0.0);
-    for j in 0..n {
-        let col = &data[j + j * cap..n + j * cap];
-        let xj = x[j];
-        // Below the diagonal the column serves twice: as column j (y[i] += a·xⱼ)
-        // and, by symmetry, as row j (y[j] += a·xᵢ).
-        let below = axpy_dot::<F>(&col[1..], xj, &mut y[j + 1..], &x[j + 1..]);
-        y[j] += F::mul_add(col[0], xj, below);
-    }
-}
-
-dispatch! {
-    fn mul_vec_pair(n: usize, cap: usize, a: &[f64], b: &[f64], x: &[f64], ya: &mut [f64], yb: &mut [f64]) -> () = mul_vec_pair_body
-}
-
-#[inline(always)]
-fn mul_vec_pair_body<F: MulAdd>(
+fn mul_vec_body<F: Lanes>(
     n: usize,
     cap: usize,
-    a: &[f64],
-    b: &[f64],
+    data: &[f64],
     x: &[f64],
-    ya: &mut [f64],
-    yb: &mut [f64],
+    y: &mut [f64],
+    diag: &mut [f64],
 ) {
-    let (x, ya, yb) = (&x[..n], &mut ya[..n], &mut yb[..n]);
-    ya.fill(0.0);
-    yb.fill(0.0);
-    for j in 0..n {
-        let ca = &a[j + j * cap..n + j * cap];
-        let cb = &b[j + j * cap..n + j * cap];
-        let xj = x[j];
-        let below_a = axpy_dot::<F>(&ca[1..], xj, &mut ya[j + 1..], &x[j + 1..]);
-        let below_b = axpy_dot::<F>(&cb[1..], xj, &mut yb[j + 1..], &x[j + 1..]);
-        ya[j] += F::mul_add(ca[0], xj, below_a);
-        yb[j] += F::mul_add(cb[0], xj, below_b);
+    let (x, y, diag) = (&x[..n], &mut y[..n], &mut diag[..n]);
+    y.fill(0.0);
+    let blocked = n - n % BLOCK;
+    for j0 in (0..blocked).step_by(BLOCK) {
+        let cols: [&[f64]; BLOCK] =
+            std::array::from_fn(|c| &data[(j0 + c) * cap..(j0 + c) * cap + n]);
+        let xb: [f64; BLOCK] = std::array::from_fn(|c| x[j0 + c]);
+        // The block's own small triangle, rows j0..j0 + BLOCK.
+        for c in 0..BLOCK {
+            let j = j0 + c;
+            diag[j] = cols[c][j];
+            y[j] = F::mul_add(cols[c][j], xb[c], y[j]);
+            for r in j + 1..j0 + BLOCK {
+                let a = cols[c][r];
+                y[r] = F::mul_add(a, xb[c], y[r]);
+                y[j] = F::mul_add(a, x[r], y[j]);
+            }
+        }
+        // Below it, each element serves twice: as part of column j (y[i] += a·xⱼ) and,
+        // by symmetry, of row j (y[j] += a·xᵢ).
+        let start = j0 + BLOCK;
+        let dots = panel_mul_vec::<F>(
+            cols.map(|col| &col[start..]),
+            xb,
+            &mut y[start..],
+            &x[start..],
+        );
+        for c in 0..BLOCK {
+            y[j0 + c] += dots[c];
+        }
     }
+    for j in blocked..n {
+        let col = &data[j + j * cap..n + j * cap];
+        diag[j] = col[0];
+        let below = axpy_dot::<F>(&col[1..], x[j], &mut y[j + 1..], &x[j + 1..]);
+        y[j] += F::mul_add(col[0], x[j], below);
+    }
+}
+
+/// The LANES values of `s` from `i` on, as an array (one range check, one vector load).
+#[inline(always)]
+fn lanes(s: &[f64], i: usize) -> &[f64; LANES] {
+    s[i..i + LANES].try_into().expect("LANES values")
+}
+
+#[inline(always)]
+fn lanes_mut(s: &mut [f64], i: usize) -> &mut [f64; LANES] {
+    (&mut s[i..i + LANES]).try_into().expect("LANES values")
+}
+
+/// y += P·xb for a panel P of BLOCK columns (`cols`, as long as y), returning Pᵀx.
+#[inline(always)]
+fn panel_mul_vec<F: Lanes>(
+    cols: [&[f64]; BLOCK],
+    xb: [f64; BLOCK],
+    y: &mut [f64],
+    x: &[f64],
+) -> [f64; BLOCK] {
+    let len = y.len();
+    let x = &x[..len];
+    let cols = cols.map(|col| &col[..len]);
+    let split = len - len % LANES;
+    let xs = xb.map(F::splat);
+    let mut acc = [F::splat(0.0); BLOCK];
+    for i in (0..split).step_by(LANES) {
+        let xi = F::load(lanes(x, i));
+        let mut yi = F::load(lanes(y, i));
+        for c in 0..BLOCK {
+            let a = F::load(lanes(cols[c], i));
+            yi = F::fma(a, xs[c], yi);
+            acc[c] = F::fma(a, xi, acc[c]);
+        }
+        F::store(yi, lanes_mut(y, i));
+    }
+    let mut dots = acc.map(F::sum);
+    for i in split..len {
+        for c in 0..BLOCK {
+            y[i] = F::mul_add(cols[c][i], xb[c], y[i]);
+            dots[c] = F::mul_add(cols[c][i], x[i], dots[c]);
+        }
+    }
+    dots
 }
 
 dispatch! {
@@ -269,42 +327,91 @@ fn quad_form_body<F: MulAdd>(n: usize, cap: usize, data: &[f64], x: &[f64]) -> f
 }
 
 dispatch! {
-    fn add_outer(n: usize, cap: usize, data: &mut [f64], coef: &[f64], vecs: &[&[f64]]) -> () = add_outer_body
+    fn add_outer(n: usize, cap: usize, data: &mut [f64], lambda: f64, coef: &[f64], vecs: &[&[f64]]) -> () = add_outer_body
 }
 
 #[inline(always)]
-fn add_outer_body<F: MulAdd>(
+fn add_outer_body<F: Lanes>(
     n: usize,
     cap: usize,
     data: &mut [f64],
+    lambda: f64,
     coef: &[f64],
     vecs: &[&[f64]],
 ) {
-    // One explicit zip per rank, so every inner loop is bounds-check free and vectorises.
-    for j in 0..n {
+    // One instance per rank, so every inner loop is bounds-check free and vectorises.
+    match (coef, vecs) {
+        (&[c0], &[v0]) => rank_update::<F, 1>(n, cap, data, lambda, [c0], [v0]),
+        (&[c0, c1], &[v0, v1]) => rank_update::<F, 2>(n, cap, data, lambda, [c0, c1], [v0, v1]),
+        (&[c0, c1, c2], &[v0, v1, v2]) => {
+            rank_update::<F, 3>(n, cap, data, lambda, [c0, c1, c2], [v0, v1, v2])
+        }
+        _ => unreachable!("add_outer takes 1 to 3 terms"),
+    }
+}
+
+/// A ← λA + Σₜ coefₜ vₜ vₜᵀ on the lower triangle. Every element is computed as
+/// ((λa + s₀v₀) + s₁v₁) + s₂v₂, in blocks of BLOCK columns or one by one alike.
+#[inline(always)]
+fn rank_update<F: Lanes, const K: usize>(
+    n: usize,
+    cap: usize,
+    data: &mut [f64],
+    lambda: f64,
+    coef: [f64; K],
+    vecs: [&[f64]; K],
+) {
+    let vecs = vecs.map(|v| &v[..n]);
+    let element = |a: f64, s: &[f64; K], v: [f64; K]| {
+        let mut a = lambda * a;
+        for t in 0..K {
+            a = F::mul_add(s[t], v[t], a);
+        }
+        a
+    };
+    let blocked = n - n % BLOCK;
+    for j0 in (0..blocked).step_by(BLOCK) {
+        // s[c][t] = coefₜ · vₜ[j0 + c]: the column factors of the block.
+        let s: [[f64; K]; BLOCK] =
+            std::array::from_fn(|c| std::array::from_fn(|t| coef[t] * vecs[t][j0 + c]));
+        let mut columns = data[j0 * cap..(j0 + BLOCK) * cap].chunks_exact_mut(cap);
+        let cols: [&mut [f64]; BLOCK] =
+            std::array::from_fn(|_| columns.next().expect("BLOCK columns"));
+        // The block's own small triangle, then the panel below it.
+        for c in 0..BLOCK {
+            for r in j0 + c..j0 + BLOCK {
+                cols[c][r] = element(cols[c][r], &s[c], vecs.map(|v| v[r]));
+            }
+        }
+        let start = j0 + BLOCK;
+        let len = n - start;
+        let v = vecs.map(|v| &v[start..]);
+        let cols = cols.map(|col| &mut col[start..n]);
+        let split = len - len % LANES;
+        let lambda_v = F::splat(lambda);
+        let sv: [[F::V; K]; BLOCK] = s.map(|sc| sc.map(F::splat));
+        for i in (0..split).step_by(LANES) {
+            let vi: [F::V; K] = std::array::from_fn(|t| F::load(lanes(v[t], i)));
+            for c in 0..BLOCK {
+                let col = lanes_mut(cols[c], i);
+                let mut a = F::mul(lambda_v, F::load(col));
+                for t in 0..K {
+                    a = F::fma(sv[c][t], vi[t], a);
+                }
+                F::store(a, col);
+            }
+        }
+        for i in split..len {
+            for c in 0..BLOCK {
+                cols[c][i] = element(cols[c][i], &s[c], v.map(|v| v[i]));
+            }
+        }
+    }
+    for j in blocked..n {
+        let s: [f64; K] = std::array::from_fn(|t| coef[t] * vecs[t][j]);
         let col = &mut data[j + j * cap..n + j * cap];
-        match (coef, vecs) {
-            ([c0], [v0]) => {
-                let s0 = c0 * v0[j];
-                for (a, x0) in col.iter_mut().zip(&v0[j..n]) {
-                    *a = F::mul_add(s0, *x0, *a);
-                }
-            }
-            ([c0, c1], [v0, v1]) => {
-                let (s0, s1) = (c0 * v0[j], c1 * v1[j]);
-                for ((a, x0), x1) in col.iter_mut().zip(&v0[j..n]).zip(&v1[j..n]) {
-                    *a = F::mul_add(s1, *x1, F::mul_add(s0, *x0, *a));
-                }
-            }
-            ([c0, c1, c2], [v0, v1, v2]) => {
-                let (s0, s1, s2) = (c0 * v0[j], c1 * v1[j], c2 * v2[j]);
-                for (((a, x0), x1), x2) in
-                    col.iter_mut().zip(&v0[j..n]).zip(&v1[j..n]).zip(&v2[j..n])
-                {
-                    *a = F::mul_add(s2, *x2, F::mul_add(s1, *x1, F::mul_add(s0, *x0, *a)));
-                }
-            }
-            _ => unreachable!("add_outer takes 1 to 3 terms"),
+        for (i, a) in (j..n).zip(col.iter_mut()) {
+            *a = element(*a, &s, vecs.map(|v| v[i]));
         }
     }
 }
@@ -334,17 +441,49 @@ mod tests {
 
     #[test]
     fn growth_keeps_values_and_mul_vec_matches_dense() {
-        let m = sample(9);
-        let d = dense(&m);
-        let x: Vec<f64> = (0..9).map(|i| (i as f64 * 0.37).sin()).collect();
-        let mut y = vec![0.0; 9];
-        m.mul_vec(&x, &mut y);
-        for i in 0..9 {
-            let want: f64 = (0..9).map(|j| d[i][j] * x[j]).sum();
-            assert!((y[i] - want).abs() < 1e-12, "row {i}: {} vs {want}", y[i]);
+        // Sizes around the column blocks and the lanes: blocked part, remainder, both.
+        for n in 1..=14 {
+            let m = sample(n);
+            let d = dense(&m);
+            let x: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin()).collect();
+            let (mut y, mut diag) = (vec![0.0; n], vec![0.0; n]);
+            m.mul_vec(&x, &mut y, &mut diag);
+            for i in 0..n {
+                let want: f64 = (0..n).map(|j| d[i][j] * x[j]).sum();
+                assert!(
+                    (y[i] - want).abs() < 1e-12,
+                    "n {n} row {i}: {} vs {want}",
+                    y[i]
+                );
+                assert_eq!(diag[i], d[i][i]);
+            }
+            let quad: f64 = (0..n).map(|i| x[i] * y[i]).sum();
+            assert!((m.quad_form(&x) - quad).abs() < 1e-11);
         }
-        let quad: f64 = (0..9).map(|i| x[i] * y[i]).sum();
-        assert!((m.quad_form(&x) - quad).abs() < 1e-11);
+    }
+
+    #[test]
+    fn scaled_rank_updates_match_dense_at_every_size() {
+        for n in 1..=14 {
+            let mut m = sample(n);
+            let before = dense(&m);
+            let u: Vec<f64> = (0..n).map(|i| i as f64 - 2.0).collect();
+            let v: Vec<f64> = (0..n).map(|i| (i as f64).cos()).collect();
+            let w: Vec<f64> = (0..n).map(|i| (i as f64 * 0.3).sin()).collect();
+            m.scale_add_outer(0.9, [0.5, -2.0, 0.25], [&u, &v, &w]);
+            for i in 0..n {
+                for j in 0..n {
+                    let want = 0.9 * before[i][j] + 0.5 * u[i] * u[j] - 2.0 * v[i] * v[j]
+                        + 0.25 * w[i] * w[j];
+                    assert!((m.get(i, j) - want).abs() < 1e-12, "n {n} ({i}, {j})");
+                }
+            }
+            // λ = 1 is add_outer, bit for bit.
+            let (mut a, mut b) = (sample(n), sample(n));
+            a.scale_add_outer(1.0, [0.5], [&u]);
+            b.add_outer([0.5], [&u]);
+            assert_eq!(a, b);
+        }
     }
 
     #[test]

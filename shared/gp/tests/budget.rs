@@ -26,6 +26,42 @@ proptest! {
     }
 }
 
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(16))]
+
+    /// `update_forgetting` folds C ← λC into the update's passes; it must give what
+    /// scaling first and then updating gives, through full, reduced and replacing
+    /// updates and pruning alike (budget mode) and in exact mode.
+    #[test]
+    fn forgetting_folded_into_the_update_equals_scaling_first(
+        max_basis in 1usize..30, exact in any::<bool>(), lambda in 0.9f64..=1.0,
+        n in 1usize..150, seed in any::<u64>(),
+    ) {
+        let mut r = rng(seed);
+        let kernel = SquaredExp::isotropic(2, 0.5, 1.0).unwrap();
+        let sparsity = if exact {
+            Sparsity::Exact
+        } else {
+            Sparsity::Budget { max_basis, novelty_tol: 1e-2 }
+        };
+        let mut folded = OnlineGp::new(kernel.clone(), 0.05, sparsity);
+        let mut separate = OnlineGp::new(kernel, 0.05, sparsity);
+        let xs = uniform_points(&mut r, n, 2, -2.0, 2.0);
+        let probe = [0.3, -0.4];
+        for x in xs.chunks(2) {
+            folded.update_forgetting(x, smooth(x), lambda).unwrap();
+            separate.scale_covariance(lambda).unwrap();
+            separate.update(x, smooth(x)).unwrap();
+            prop_assert_eq!(folded.stats(), separate.stats());
+            prop_assert_eq!(folded.basis_points(), separate.basis_points());
+            let (a, b) = (folded.predict(&probe), separate.predict(&probe));
+            prop_assert!((a.mean - b.mean).abs() <= 1e-9 * a.mean.abs().max(1.0));
+            prop_assert!((a.var - b.var).abs() <= 1e-9 * a.var.max(1e-3));
+        }
+        prop_assert!(folded.update_forgetting(&probe, 0.0, 1.5).is_err());
+    }
+}
+
 #[test]
 fn forgetting_scales_c_towards_the_prior() {
     let kernel = SquaredExp::new(vec![0.5], 2.0).unwrap();
@@ -60,6 +96,41 @@ fn state_action_kernel_is_the_product_of_its_parts() {
     let u = [0.4, 0.3, 1.0];
     assert!((discrete.eval(&s, &u) - 0.3 * state.eval(&s[..2], &u[..2])).abs() < 1e-15);
     assert_eq!(discrete.diag(&s), 1.5);
+}
+
+#[test]
+fn state_action_rows_agree_with_pointwise_evaluation() {
+    // eval_rows takes a one-exp shortcut for SE state kernels; it must be the product.
+    let state = SquaredExp::new(vec![0.3, 0.7], 1.5).unwrap();
+    let kernels = [
+        StateAction::new(state.clone(), ActionKernel::continuous(vec![0.4]).unwrap()),
+        StateAction::new(state, ActionKernel::discrete(0.3).unwrap()),
+    ];
+    let mut r = rng(5);
+    let rows = uniform_points(&mut r, 40, 3, -1.0, 1.0);
+    for kernel in &kernels {
+        let mut rows = rows.clone();
+        for row in rows.chunks_mut(3) {
+            row[2] = (row[2] * 2.0).round();
+        }
+        let x = [0.2, -0.1, 1.0];
+        let mut out = vec![0.0; 40];
+        kernel.eval_rows(&rows, &x, &mut out);
+        for (row, value) in rows.chunks(3).zip(&out) {
+            let want = kernel.eval(row, &x);
+            assert!(
+                (value - want).abs() <= 1e-14 * want.max(1e-300),
+                "{value} vs {want}"
+            );
+        }
+    }
+    let matern = StateAction::new(
+        gprl_gp::Matern52::new(vec![0.3, 0.7], 1.5).unwrap(),
+        ActionKernel::continuous(vec![0.4]).unwrap(),
+    );
+    let mut out = vec![0.0; 40];
+    matern.eval_rows(&rows, &[0.2, -0.1, 0.5], &mut out);
+    assert_eq!(out[7], matern.eval(&rows[21..24], &[0.2, -0.1, 0.5]));
 }
 
 #[test]

@@ -52,6 +52,7 @@ fn training_episode(c: &mut Criterion) {
     let mut group = c.benchmark_group("gp_q_mountain_car_budget_300");
     group.sample_size(30);
     let mut index = 0u64;
+    let (mut steps, mut episodes, mut cpu) = (0usize, 0usize, Duration::ZERO);
     group.bench_function("training_episode", |b| {
         b.iter_custom(|iterations| {
             let mut spent = Duration::ZERO;
@@ -69,13 +70,23 @@ fn training_episode(c: &mut Criterion) {
                     policy_version: 0,
                 };
                 let episode = run_episode(&mut env, &mut actor, &mut reset, &mut act, provenance);
+                steps += episode.len();
                 learner.learn(&[episode], &mut act).expect("learn");
-                spent += thread_cpu_time() - started;
+                let took = thread_cpu_time() - started;
+                spent += took;
+                cpu += took;
+                episodes += 1;
                 black_box(learner);
             }
             spent
         })
     });
+    // The per-step figure, so that runs whose episodes differ in length compare too.
+    println!(
+        "training episodes measured: {episodes}, mean {:.1} steps, {:.1} µs CPU per step",
+        steps as f64 / episodes as f64,
+        cpu.as_secs_f64() * 1e6 / steps as f64
+    );
     let snapshot = learner.snapshot();
     group.bench_function("greedy_action", |b| {
         let mut actor = GpQ::actor(&snapshot, ActMode::Greedy);

@@ -40,6 +40,13 @@ pub trait Kernel: Clone + std::fmt::Debug + Send + Sync {
         }
     }
 
+    /// For a squared-exponential kernel: its reciprocal lengthscales and signal variance,
+    /// so that a product with another SE factor can be evaluated as one SE (one `exp`
+    /// per point; see [`StateAction`]). `None` for every other kernel.
+    fn squared_exp_parts(&self) -> Option<(&[f64], f64)> {
+        None
+    }
+
     /// Refuse a point of the wrong dimension or with a non-finite coordinate.
     fn check_input(&self, x: &[f64]) -> Result<(), GpError> {
         if x.len() != self.dim() {

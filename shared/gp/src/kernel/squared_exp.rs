@@ -56,10 +56,15 @@ impl Kernel for SquaredExp {
         se_rows(
             &self.ard.inv_lengthscales,
             self.ard.signal_var,
+            self.dim(),
             rows,
             x,
             out,
         );
+    }
+
+    fn squared_exp_parts(&self) -> Option<(&[f64], f64)> {
+        Some((&self.ard.inv_lengthscales, self.ard.signal_var))
     }
 
     fn log_params(&self) -> Vec<f64> {
@@ -89,14 +94,23 @@ impl Kernel for SquaredExp {
 }
 
 dispatch! {
-    /// σ_f² exp(−½ Σ ((rowᵢ − xᵢ)/ℓᵢ)²) for every row.
-    fn se_rows(inv: &[f64], signal_var: f64, rows: &[f64], x: &[f64], out: &mut [f64]) -> () = se_rows_body
+    /// σ_f² exp(−½ Σᵢ ((rowᵢ − xᵢ)/ℓᵢ)²) for every row of `stride` values, over the
+    /// first `inv.len()` coordinates of each (`inv` holds 1/ℓᵢ).
+    pub(crate) fn se_rows(inv: &[f64], signal_var: f64, stride: usize, rows: &[f64], x: &[f64], out: &mut [f64]) -> () = se_rows_body
 }
 
 #[inline(always)]
-fn se_rows_body<F: MulAdd>(inv: &[f64], signal_var: f64, rows: &[f64], x: &[f64], out: &mut [f64]) {
+fn se_rows_body<F: MulAdd>(
+    inv: &[f64],
+    signal_var: f64,
+    stride: usize,
+    rows: &[f64],
+    x: &[f64],
+    out: &mut [f64],
+) {
     let d = inv.len();
-    for (row, value) in rows.chunks_exact(d).zip(out.iter_mut()) {
+    let x = &x[..d];
+    for (row, value) in rows.chunks_exact(stride).zip(out.iter_mut()) {
         let mut sum = 0.0;
         for t in 0..d {
             let z = (row[t] - x[t]) * inv[t];

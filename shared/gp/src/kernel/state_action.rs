@@ -11,6 +11,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::ard::Ard;
+use super::squared_exp::se_rows;
 use super::{check_count, Kernel, SquaredExp};
 use crate::GpError;
 
@@ -171,6 +172,45 @@ impl<S: Kernel> Kernel for StateAction<S> {
     fn diag(&self, x: &[f64]) -> f64 {
         let (s, _) = self.split(x);
         self.state.diag(s)
+    }
+
+    /// With an SE state kernel the rows are done in one vectorised sweep: a continuous
+    /// action factor is one more set of SE coordinates, σ² e^(−½d_s²)·e^(−½d_a²) =
+    /// σ² e^(−½(d_s² + d_a²)) (one `exp` per row instead of two; equal up to rounding),
+    /// and a discrete one multiplies the state SE by ρ where the actions differ.
+    fn eval_rows(&self, rows: &[f64], x: &[f64], out: &mut [f64]) {
+        let Some((inv_state, signal_var)) = self.state.squared_exp_parts() else {
+            for (row, value) in rows.chunks_exact(self.dim()).zip(out.iter_mut()) {
+                *value = self.eval(row, x);
+            }
+            return;
+        };
+        let d = self.dim();
+        match &self.action.part {
+            ActionPart::Continuous(ard) => {
+                let mut inv = [0.0; 16];
+                let mut heap;
+                let inv: &mut [f64] = if d <= inv.len() {
+                    &mut inv[..d]
+                } else {
+                    heap = vec![0.0; d];
+                    &mut heap
+                };
+                let (s, a) = inv.split_at_mut(inv_state.len());
+                s.copy_from_slice(inv_state);
+                a.copy_from_slice(&ard.inv_lengthscales);
+                se_rows(inv, signal_var, d, rows, x, out);
+            }
+            ActionPart::Discrete { correlation } => {
+                se_rows(inv_state, signal_var, d, rows, x, out);
+                let action = x[d - 1];
+                for (row, value) in rows.chunks_exact(d).zip(out.iter_mut()) {
+                    if row[d - 1] != action {
+                        *value *= correlation;
+                    }
+                }
+            }
+        }
     }
 
     fn log_params(&self) -> Vec<f64> {

@@ -318,10 +318,8 @@ impl QModel {
         );
         let x = self.input(steps.state(t), action_index(steps.actions[t], self.actions));
         let y = self.label(&x, q_m);
-        if self.config.forgetting < 1.0 {
-            self.gp.scale_covariance(self.config.forgetting)?;
-        }
-        self.gp.update(&x, y)
+        // Forgetting C ← λC rides along in the update's own passes over C.
+        self.gp.update_forgetting(&x, y, self.config.forgetting)
     }
 
     /// The online updates due once the last step of `steps` has been seen: the pair whose
