@@ -1,22 +1,23 @@
 #!/usr/bin/env bash
-# Soak run (docs/soak.md): GP Q-learning on mountain car with 4 workers for MINUTES
+# Soak run (docs/soak.md): GP Q-learning on mountain car with 4 workers for about MINUTES
 # minutes, one worker process killed with SIGKILL every minute, the memory of every process
 # of the run and the run's shared memory sampled every 10 s. Not a CI test.
 #
 # Usage: launch/experiments/soak.sh [MINUTES] [--minutes M] [--episodes N] [--workers W]
-#          [--kill-every S] [--sample-every S] [--no-kill] [--out DIR]
-#   MINUTES / --minutes  how long to kill workers (default 30)
-#   --episodes N         the run's target (default: MINUTES × 60 × 20 episodes: 4 workers
-#                        run ~20 episodes/s here once the GP's basis is full, less with
-#                        restarts; the run ends on its own when it reaches the target)
-#   --kill-every S       seconds between kills (default 60); --no-kill: never kill
+#          [--kill-every S] [--sample-every S] [--calibrate S] [--no-kill] [--out DIR]
+#   MINUTES / --minutes  how long the soak should last (default 30; fractions allowed)
+#   --episodes N         the run's target; by default it is sized to last MINUTES at the
+#                        episode rate a calibration run (same preset and workers, no kills,
+#                        --calibrate S seconds, default 60) reaches in its second half
+#   --kill-every S       seconds between kills (default 60), for as long as the run lasts;
+#                        --no-kill: never kill
 #   --sample-every S     seconds between samples (default 10)
 #   --out DIR            default runs/soak-<UTC time>
 # Environment: GPRL=path/to/gprl skips `cargo build --release`.
 #
 # Writes into DIR: run/ (the run's own output: summary.json, metrics.csv, …),
 # samples.csv (t_s,kind,role,pid,bytes; kind = rss | shm_apparent | shm_allocated),
-# kills.csv (t_s,role,pid), launcher.log, and report.txt (printed at the end).
+# kills.csv (t_s,role,pid), launcher.log, calibration/, and report.txt (printed at the end).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 
@@ -26,6 +27,7 @@ workers=4
 kill_every=60
 sample_every=10
 kill=1
+calibrate_s=60
 out="runs/soak-$(date -u +%Y%m%dT%H%M%S)"
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -34,6 +36,7 @@ while [ $# -gt 0 ]; do
     --workers) workers="$2"; shift 2 ;;
     --kill-every) kill_every="$2"; shift 2 ;;
     --sample-every) sample_every="$2"; shift 2 ;;
+    --calibrate) calibrate_s="$2"; shift 2 ;;
     --no-kill) kill=0; shift ;;
     --out) out="$2"; shift 2 ;;
     [0-9]*) minutes="$1"; shift ;;
@@ -42,9 +45,6 @@ while [ $# -gt 0 ]; do
 done
 # Minutes may be fractional (a short check of the sampling: --minutes 0.5).
 duration_s=$(awk -v m="$minutes" 'BEGIN { printf "%d", m * 60 }')
-[ -n "$episodes" ] || episodes=$(( duration_s * 20 > 100 ? duration_s * 20 : 100 ))
-# A run still short of its target this long after the soak's end is stopped.
-grace_s=$(( duration_s > 600 ? duration_s : 600 ))
 
 if [ -z "${GPRL:-}" ]; then
   cargo build --release --bin gprl
@@ -55,6 +55,31 @@ samples="$out/samples.csv"
 kills="$out/kills.csv"
 echo "t_s,kind,role,pid,bytes" > "$samples"
 echo "t_s,role,pid" > "$kills"
+
+# Episodes per second of the second half of a run of `calibrate_s` seconds: the launcher
+# writes no summary when it is interrupted, so the soak's run must end by reaching its
+# target, and the rate depends on the machine and its load.
+calibrate() {
+  nice -n 10 "$GPRL" run mc-gp-q --workers "$workers" --episodes 1000000000 \
+    --out "$out/calibration" > "$out/calibration.log" 2>&1 &
+  local pid=$!
+  sleep "$calibrate_s"
+  kill -INT "$pid" 2>/dev/null || true
+  wait "$pid" || true
+  awk -F, 'NR > 1 { episodes[NR] = $2; wall[NR] = $4; last = NR }
+    END {
+      if (last < 3) { print 0; exit }
+      for (i = 2; i <= last && wall[i] < wall[last] / 2; i++) {}
+      printf "%.2f", (episodes[last] - episodes[i]) / (wall[last] - wall[i] + 1e-9)
+    }' "$out/calibration/metrics.csv"
+}
+if [ -z "$episodes" ]; then
+  rate=$(calibrate)
+  episodes=$(awk -v r="$rate" -v d="$duration_s" 'BEGIN { n = int(r * d); print (n > 100 ? n : 100) }')
+  echo "soak: calibration: $rate episodes/s -> a target of $episodes episodes for ${duration_s}s"
+fi
+# A run that has not reached its target by three times the planned duration is stopped.
+give_up_s=$(( 3 * duration_s > 600 ? 3 * duration_s : 600 ))
 
 nice -n 10 "$GPRL" run mc-gp-q --workers "$workers" --episodes "$episodes" \
   --out "$out/run" > "$out/launcher.log" 2>&1 &
@@ -74,7 +99,7 @@ if [ ! -s "$out/run/run_id" ]; then
 fi
 run_id=$(tr -d '\n' < "$out/run/run_id")
 echo "soak: run $run_id, launcher pid $launcher, $workers workers, target $episodes episodes," \
-  "killing a worker every ${kill_every}s for ${duration_s}s -> $out"
+  "killing a worker every ${kill_every}s -> $out"
 
 # "pid role" for every live process of the run: the launcher, and each service, named by
 # its subcommand and worker number (`worker-2`, `sim-2`, `learner`).
@@ -127,14 +152,14 @@ while kill -0 "$launcher" 2>/dev/null; do
     sample
     next_sample=$(( next_sample + sample_every ))
   fi
-  if [ "$kill" = 1 ] && [ "$now" -lt "$duration_s" ] && [ "$now" -ge "$next_kill" ]; then
+  if [ "$kill" = 1 ] && [ "$now" -ge "$next_kill" ]; then
     kill_a_worker
     next_kill=$(( next_kill + kill_every ))
   fi
-  # Long past the soak's duration with the target not reached: stop the run (it then
+  # Long past the planned duration with the target not reached: stop the run (it then
   # writes no summary; the samples still tell the story).
-  if [ "$stopping" = 0 ] && [ "$now" -ge $(( duration_s + grace_s )) ]; then
-    echo "soak: the run is still going ${grace_s}s after the soak's end: stopping it"
+  if [ "$stopping" = 0 ] && [ "$now" -ge "$give_up_s" ]; then
+    echo "soak: the run is still going after ${give_up_s}s: stopping it"
     kill -INT "$launcher" 2>/dev/null || true
     stopping=1
   fi
