@@ -12,8 +12,9 @@
 //! snapshot with `ActMode::Explore`, drawing from `seeding::rng(seed, Stream::Act, worker,
 //! index)`, observing every transition.
 //!
-//! When the learner is gone (killed, and not yet replaced), a finished episode waits in
-//! the worker until a learner subscribes again: it is never sent into the void. A learner
+//! When the learner is gone (killed, and not yet replaced) or has not connected to this
+//! worker yet, a finished episode waits in the worker until a learner takes it: it is
+//! never sent into the void. A learner
 //! that restarts from a checkpoint publishes an older version than the worker holds; an
 //! episode collected with a version newer than the latest snapshot belongs to a future the
 //! learner lost, and is discarded (counted) instead of published.
@@ -26,7 +27,7 @@ use gprl_rl::{ActMode, Actor, Episode, Learner, StepOutcome};
 use gprl_wire::channels::Ipc;
 use gprl_wire::codec::{decode_snapshot, episode_header, write_steps};
 use gprl_wire::messages::{
-    EnvCommand, EnvReport, SimCommand, SimHeader, SnapshotHeader, Step, WorkerReport,
+    EnvCommand, EnvReport, EpisodeHeader, SimCommand, SimHeader, SnapshotHeader, Step, WorkerReport,
 };
 use gprl_wire::{channels, run, Access, Receiver, RunId, Sender, ServiceNames, WireError};
 use iceoryx2::prelude::Node;
@@ -170,15 +171,10 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
                     publish_report(&reports, &options, &stats, false)?;
                     continue;
                 }
-                if !wait_for_learner(&node, &episode_channel)? {
+                if !deliver_episode(&node, &episode_channel, &episodes, &finished, &options)? {
+                    // A stop request came first: the episode is not delivered and not
+                    // counted; stop cleanly.
                     break 'turns;
-                }
-                match publish_episode(&episodes, &finished, &options) {
-                    Ok(()) => {}
-                    // A stop request cut short the wait for room at the learner: the
-                    // episode is not delivered and not counted; stop cleanly.
-                    Err(_) if run::stop_requested(&node) => break 'turns,
-                    Err(err) => return Err(err),
                 }
                 stats.env_steps += finished.len() as u64;
                 stats.published += 1;
@@ -195,19 +191,34 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
     Ok(stats)
 }
 
-/// Block until a learner subscribes to the episodes (at once, unless it died and its
-/// replacement is starting); `false` when a stop request comes first.
-fn wait_for_learner(
+/// Publish `episode` until a learner has it; `false` when a stop request comes first.
+///
+/// Two moments need the wait: no learner subscribes (it died, its replacement is
+/// starting), or a learner subscribes but has not connected to this worker yet (a new
+/// worker, a new learner): iceoryx2 then queues a few samples for it and drops the rest
+/// (`send` reaches 0 receivers), so a dropped episode is sent again.
+fn deliver_episode(
     node: &Node<Ipc>,
-    episodes: &channels::EpisodeChannel,
+    channel: &channels::EpisodeChannel,
+    episodes: &Sender<[Step], EpisodeHeader>,
+    episode: &Episode,
+    options: &WorkerOptions,
 ) -> Result<bool, WorkerError> {
-    while episodes.subscribers() == 0 {
+    loop {
+        if channel.subscribers() > 0 {
+            match publish_episode(episodes, episode, options) {
+                Ok(0) => {}
+                Ok(_) => return Ok(true),
+                // A stop request cut short the wait for room at the learner.
+                Err(_) if run::stop_requested(node) => return Ok(false),
+                Err(err) => return Err(err),
+            }
+        }
         if run::stop_requested(node) {
             return Ok(false);
         }
         std::thread::sleep(Duration::from_millis(1));
     }
-    Ok(true)
 }
 
 /// Block until the first snapshot arrives (`None` when a stop request comes first).
@@ -405,12 +416,13 @@ fn fold_report<A: Actor>(
     Ok(finished)
 }
 
-/// Publish a complete episode as one sample: header and steps written in place.
+/// Publish a complete episode as one sample, header and steps written in place; returns
+/// the number of subscribers it reached.
 fn publish_episode(
-    episodes: &Sender<[Step], gprl_wire::messages::EpisodeHeader>,
+    episodes: &Sender<[Step], EpisodeHeader>,
     episode: &Episode,
     options: &WorkerOptions,
-) -> Result<(), WorkerError> {
+) -> Result<usize, WorkerError> {
     let header = episode_header(episode, options.run.0, options.seed)?;
     let mut sample = episodes
         .publisher
@@ -419,11 +431,11 @@ fn publish_episode(
     *sample.user_header_mut() = header;
     write_steps(episode, sample.payload_mut());
     // SAFETY: write_steps initialised every step.
-    unsafe { sample.assume_init() }
+    let reached = unsafe { sample.assume_init() }
         .send()
         .map_err(|e| WireError::ipc("send an episode", e))?;
     episodes.notify()?;
-    Ok(())
+    Ok(reached)
 }
 
 fn publish_report(
