@@ -7,6 +7,12 @@
 //! limits. iceoryx2's defaults (2 publishers, buffer 2, overwrite the oldest sample) would
 //! lose episodes, so the episode service turns safe overflow off: a full buffer makes the
 //! worker wait, it never drops an episode.
+//!
+//! Each service's limits are one [`Sizing`] (a method of [`Limits`] per service), and the
+//! same sizings give the shared memory a run will take ([`Limits::shared_memory_need`]):
+//! [`RunServices::create`] refuses a run that `/dev/shm` has no room for, with what to
+//! change. iceoryx2 maps its segments sparse, so such a run would otherwise start and die
+//! of SIGBUS once it first writes past the free space.
 
 use std::fmt::Debug;
 use std::time::{Duration, Instant};
@@ -592,7 +598,7 @@ type DataService<P, H> = publish_subscribe::PortFactory<Ipc, P, H>;
 
 /// What a payload type decides about its services and publishers. iceoryx2 creates and
 /// opens slice services and fixed-size ones through different impls; this trait lets one
-/// [`channel`] serve both. Slices also get an initial capacity and may grow.
+/// `channel` serve both. Slices also get an initial capacity and may grow.
 pub trait Payload: Debug + IceoryxSend + 'static {
     fn create<H: Debug + ZeroCopySend>(
         builder: ServiceBuilder<Self, H>,
