@@ -234,10 +234,10 @@ const PUBLISHER_LOANS: u128 = 2;
 const FIXED_OVERHEAD: u128 = 128 * 1024;
 const PER_WORKER_OVERHEAD: u128 = 64 * 1024;
 
-/// The size of a policy snapshot assumed when the caller does not know it: GP Q-learning's
-/// at its default budget of 300 basis vectors encodes about 1.45 MB (basis, α, C and Q), the
-/// largest of the algorithms; the other snapshots are a few kB.
-pub const DEFAULT_SNAPSHOT_BYTES: usize = 3 << 19;
+/// The size of a policy snapshot assumed when the caller does not know it: the largest of
+/// the algorithms', GP Q-learning's with its basis full at the default budget of 300
+/// (measured: 732 242 bytes on gym mountain car); the other snapshots are a few kB.
+pub const DEFAULT_SNAPSHOT_BYTES: usize = 732_242;
 
 impl Sizing {
     /// Bytes of the data segment of one publisher whose samples take `sample` bytes each:
