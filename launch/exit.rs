@@ -3,6 +3,7 @@
 use std::fmt;
 
 use gprl_wire::checkpoint::CheckpointError;
+use gprl_wire::WireError;
 
 /// An error caused by the user's input (arguments, files, configuration): exit status 2.
 #[derive(Debug)]
@@ -21,11 +22,15 @@ pub fn bad_input(reason: impl Into<String>) -> anyhow::Error {
     anyhow::Error::new(BadInput(reason.into()))
 }
 
-/// Whether `cause` blames the user's input: a [`BadInput`], or a checkpoint file that was
-/// read and refused (truncated, corrupted, not a checkpoint, another format version). A
-/// checkpoint that could not be written or read (I/O) is a failure of the run, not input.
+/// Whether `cause` blames the user's input: a [`BadInput`], a checkpoint file that was
+/// read and refused (truncated, corrupted, not a checkpoint, another format version), or a
+/// configuration too big for this host's `/dev/shm`. A checkpoint that could not be
+/// written or read (I/O) is a failure of the run, not input.
 fn is_bad_input(cause: &(dyn std::error::Error + 'static)) -> bool {
     cause.is::<BadInput>()
+        || cause
+            .downcast_ref::<WireError>()
+            .is_some_and(|err| matches!(err, WireError::SharedMemoryTooSmall { .. }))
         || cause.downcast_ref::<CheckpointError>().is_some_and(|err| {
             !matches!(
                 err,

@@ -332,3 +332,27 @@ fn configuration_errors_exit_2_naming_the_key_before_any_process_starts() {
         assert!(lingering.is_empty(), "--set {set} left {lingering:?}");
     }
 }
+
+#[test]
+fn a_run_too_big_for_dev_shm_exits_2_saying_what_to_change() {
+    let scratch = Scratch::new("shm");
+    let preset = scratch.preset("pole", POLE);
+    let out = scratch.path("run");
+    let launch = Launch::start(
+        &preset,
+        &out,
+        &["--workers", "2", "--envs-per-worker", "1000000000"],
+    );
+    let (status, stderr) = launch.finish(Duration::from_secs(30));
+    assert_eq!(status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("/dev/shm") && stderr.contains("envs_per_worker"),
+        "{stderr}"
+    );
+    let run: RunId = std::fs::read_to_string(out.join("run_id"))
+        .expect("run id")
+        .trim()
+        .parse()
+        .expect("a run id");
+    assert_clean(run);
+}

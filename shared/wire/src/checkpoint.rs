@@ -34,10 +34,11 @@ pub struct LearnerCheckpoint<L> {
 /// Why a checkpoint could not be written or read. Every variant names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
-    #[error("checkpoint {path}: {source}")]
+    // `cause`, not `source`: the message carries it, so an error chain prints it once.
+    #[error("checkpoint {path}: {cause}")]
     Io {
         path: PathBuf,
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     #[error("checkpoint {path} is not a gprl checkpoint (bad magic bytes)")]
     NotACheckpoint { path: PathBuf },
@@ -60,9 +61,9 @@ pub enum CheckpointError {
 }
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
-    move |source| CheckpointError::Io {
+    move |cause| CheckpointError::Io {
         path: path.to_owned(),
-        source,
+        cause,
     }
 }
 
