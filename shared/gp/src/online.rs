@@ -302,6 +302,31 @@ impl<K: Kernel> OnlineGp<K> {
             .eval_rows(&self.basis, x, &mut self.scratch.k[..m]);
     }
 
+    /// What every update needs into the scratch vectors: k = k(B, x), Ck and diag(C) of
+    /// λC, and in budget mode Qk and diag(Q).
+    pub(crate) fn products(&mut self, x: &[f64], lambda: f64) {
+        let m = self.basis_len();
+        self.kernel_vector(x);
+        let Scratch {
+            k,
+            ck,
+            e,
+            c_diag,
+            q_diag,
+            ..
+        } = &mut self.scratch;
+        self.c.mul_vec(k, ck, c_diag);
+        if lambda != 1.0 {
+            for (v, d) in ck[..m].iter_mut().zip(&mut c_diag[..m]) {
+                *v *= lambda;
+                *d *= lambda;
+            }
+        }
+        if let Sparsity::Budget { .. } = self.sparsity {
+            self.q.mul_vec(k, e, q_diag);
+        }
+    }
+
     /// Fold in one observation y at x.
     pub fn update(&mut self, x: &[f64], y: f64) -> Result<(), GpError> {
         self.fold_in(x, y, 1.0)
@@ -332,25 +357,8 @@ impl<K: Kernel> OnlineGp<K> {
             return Ok(());
         }
         let m = self.basis_len();
-        self.kernel_vector(x);
-        let Scratch {
-            k,
-            ck,
-            e,
-            c_diag,
-            q_diag,
-            ..
-        } = &mut self.scratch;
-        self.c.mul_vec(k, ck, c_diag);
-        if lambda != 1.0 {
-            for (v, d) in ck[..m].iter_mut().zip(&mut c_diag[..m]) {
-                *v *= lambda;
-                *d *= lambda;
-            }
-        }
-        if let Sparsity::Budget { .. } = self.sparsity {
-            self.q.mul_vec(k, e, q_diag);
-        }
+        self.products(x, lambda);
+        let Scratch { k, ck, .. } = &self.scratch;
         let mean = dot(&k[..m], &self.alpha);
         let latent_var = (kstar + dot(&k[..m], &ck[..m])).max(0.0);
         let denom = self.noise_var + latent_var;

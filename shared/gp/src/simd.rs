@@ -48,33 +48,42 @@ pub(crate) trait Lanes: MulAdd {
     fn sum(v: Self::V) -> f64;
 }
 
-impl Lanes for Separate {
-    type V = [f64; 4];
-    #[inline(always)]
-    fn load(s: &[f64; 4]) -> [f64; 4] {
-        *s
-    }
-    #[inline(always)]
-    fn store(v: [f64; 4], s: &mut [f64; 4]) {
-        *s = v;
-    }
-    #[inline(always)]
-    fn splat(x: f64) -> [f64; 4] {
-        [x; 4]
-    }
-    #[inline(always)]
-    fn fma(a: [f64; 4], b: [f64; 4], c: [f64; 4]) -> [f64; 4] {
-        std::array::from_fn(|t| a[t] * b[t] + c[t])
-    }
-    #[inline(always)]
-    fn mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
-        std::array::from_fn(|t| a[t] * b[t])
-    }
-    #[inline(always)]
-    fn sum(v: [f64; 4]) -> f64 {
-        (v[0] + v[2]) + (v[1] + v[3])
-    }
+/// [`Lanes`] as a plain 4-array, multiply-adds as `$t` does them.
+macro_rules! array_lanes {
+    ($t:ty) => {
+        impl Lanes for $t {
+            type V = [f64; 4];
+            #[inline(always)]
+            fn load(s: &[f64; 4]) -> [f64; 4] {
+                *s
+            }
+            #[inline(always)]
+            fn store(v: [f64; 4], s: &mut [f64; 4]) {
+                *s = v;
+            }
+            #[inline(always)]
+            fn splat(x: f64) -> [f64; 4] {
+                [x; 4]
+            }
+            #[inline(always)]
+            fn fma(a: [f64; 4], b: [f64; 4], c: [f64; 4]) -> [f64; 4] {
+                std::array::from_fn(|t| <$t as MulAdd>::mul_add(a[t], b[t], c[t]))
+            }
+            #[inline(always)]
+            fn mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+                std::array::from_fn(|t| a[t] * b[t])
+            }
+            #[inline(always)]
+            fn sum(v: [f64; 4]) -> f64 {
+                (v[0] + v[2]) + (v[1] + v[3])
+            }
+        }
+    };
 }
+
+array_lanes!(Separate);
+#[cfg(not(target_arch = "x86_64"))]
+array_lanes!(Fused);
 
 // `Fused` is used as a type argument only by the `wide` functions that `dispatch!`
 // defines, which run only after `has_avx2_fma()` said yes: that is what makes the
@@ -112,35 +121,6 @@ impl Lanes for Fused {
         let mut lanes = [0.0; 4];
         Self::store(v, &mut lanes);
         (lanes[0] + lanes[2]) + (lanes[1] + lanes[3])
-    }
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-impl Lanes for Fused {
-    type V = [f64; 4];
-    #[inline(always)]
-    fn load(s: &[f64; 4]) -> [f64; 4] {
-        *s
-    }
-    #[inline(always)]
-    fn store(v: [f64; 4], s: &mut [f64; 4]) {
-        *s = v;
-    }
-    #[inline(always)]
-    fn splat(x: f64) -> [f64; 4] {
-        [x; 4]
-    }
-    #[inline(always)]
-    fn fma(a: [f64; 4], b: [f64; 4], c: [f64; 4]) -> [f64; 4] {
-        std::array::from_fn(|t| a[t].mul_add(b[t], c[t]))
-    }
-    #[inline(always)]
-    fn mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
-        std::array::from_fn(|t| a[t] * b[t])
-    }
-    #[inline(always)]
-    fn sum(v: [f64; 4]) -> f64 {
-        (v[0] + v[2]) + (v[1] + v[3])
     }
 }
 

@@ -235,17 +235,8 @@ mod tests {
     /// q, r, γ and the scratch vectors for a point, as `update` computes them.
     fn prepare(gp: &mut OnlineGp, x: &[f64], y: f64) -> (f64, f64, f64) {
         let m = gp.basis_len();
-        gp.kernel_vector(x);
-        let Scratch {
-            k,
-            ck,
-            e,
-            c_diag,
-            q_diag,
-            ..
-        } = &mut gp.scratch;
-        gp.c.mul_vec(k, ck, c_diag);
-        gp.q.mul_vec(k, e, q_diag);
+        gp.products(x, 1.0);
+        let Scratch { k, ck, e, .. } = &gp.scratch;
         let kstar = gp.kernel.diag(x);
         let var = kstar + dot(&k[..m], &ck[..m]);
         let denom = gp.noise_var + var;

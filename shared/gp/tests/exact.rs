@@ -25,10 +25,15 @@ proptest! {
         prop_assert_eq!(gp.basis_len(), n);
         let test = uniform_points(&mut r, 20, d, -2.5, 2.5);
         let want = batch_gp(&kernel, noise, &xs, &ys, &test);
+        // Near dense data the latent variance is k* minus a reduction of nearly the same
+        // size; both computations round that difference at the scale of k*, so its
+        // error is measured against k* (the prior variance) where the variance is
+        // smaller (e.g. 2.5e-12 on a variance of 0.002 with 165 points in 1-D).
+        let prior_var = kernel.signal_var();
         for (x, (mean, var)) in test.chunks(d).zip(want) {
             let p = gp.predict(x);
             prop_assert!(rel(p.mean, mean, 1e-3) < 1e-9, "mean {} vs {}", p.mean, mean);
-            prop_assert!(rel(p.var, var, 1e-3) < 1e-9, "var {} vs {}", p.var, var);
+            prop_assert!(rel(p.var, var, prior_var) < 1e-9, "var {} vs {}", p.var, var);
         }
     }
 }
