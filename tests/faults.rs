@@ -41,23 +41,37 @@ fn assert_clean(run: RunId) {
     assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
 }
 
-#[test]
-fn a_killed_worker_and_a_killed_simulator_are_replaced_and_no_published_episode_is_lost() {
-    let scratch = Scratch::new("kill-pair");
+/// Start a pole run of [`STEPS`] updates with 2 workers (and `extra` flags) and wait until
+/// it has made `rows` updates; returns the launch, its run id and output directory.
+fn start_learning(
+    scratch: &Scratch,
+    extra: &[&str],
+    rows: usize,
+) -> (Launch, RunId, std::path::PathBuf) {
     let preset = scratch.preset("pole", POLE);
     let out = scratch.path("run");
     let steps = STEPS.to_string();
-    let launch = Launch::start(&preset, &out, &["--workers", "2", "--steps", &steps]);
+    let args = [&["--workers", "2", "--steps", &steps][..], extra].concat();
+    let launch = Launch::start(&preset, &out, &args);
     let run = launch.run_id(WAIT);
-    wait_for_rows(&out, 50, WAIT);
-    let worker = wait_for_service(run, "worker", 0, None, WAIT);
-    kill(worker);
-    // The launcher reaps it and replaces the pair within a tick.
-    let replacement = wait_for_service(run, "worker", 0, Some(worker), Duration::from_secs(1));
-    assert_ne!(replacement, worker);
-    let simulator = wait_for_service(run, "sim", 1, None, WAIT);
-    kill(simulator);
-    wait_for_service(run, "sim", 1, Some(simulator), Duration::from_secs(1));
+    wait_for_rows(&out, rows, WAIT);
+    (launch, run, out)
+}
+
+/// Kill the run's `role` of `worker` and wait until the launcher has replaced it.
+fn kill_and_see_it_replaced(run: RunId, role: &str, worker: u32, limit: Duration) {
+    let victim = wait_for_service(run, role, worker, None, WAIT);
+    kill(victim);
+    wait_for_service(run, role, worker, Some(victim), limit);
+}
+
+#[test]
+fn a_killed_worker_and_a_killed_simulator_are_replaced_and_no_published_episode_is_lost() {
+    let scratch = Scratch::new("kill-pair");
+    let (launch, run, out) = start_learning(&scratch, &[], 50);
+    // The launcher reaps a dead child and replaces its pair within a tick.
+    kill_and_see_it_replaced(run, "worker", 0, Duration::from_secs(1));
+    kill_and_see_it_replaced(run, "sim", 1, Duration::from_secs(1));
     let (status, stderr) = launch.finish(Duration::from_secs(180));
     assert!(status.success(), "the run failed: {status}\n{stderr}");
     assert!(stderr.contains("the worker 0 died"), "{stderr}");
@@ -82,15 +96,8 @@ fn a_killed_worker_and_a_killed_simulator_are_replaced_and_no_published_episode_
 #[test]
 fn a_killed_learner_restarts_from_its_checkpoint_and_the_run_completes() {
     let scratch = Scratch::new("kill-learner");
-    let preset = scratch.preset("pole", POLE);
-    let out = scratch.path("run");
-    let steps = STEPS.to_string();
-    let launch = Launch::start(&preset, &out, &["--workers", "2", "--steps", &steps]);
-    let run = launch.run_id(WAIT);
-    wait_for_rows(&out, 100, WAIT);
-    let learner = wait_for_service(run, "learner", 0, None, WAIT);
-    kill(learner);
-    wait_for_service(run, "learner", 0, Some(learner), Duration::from_secs(1));
+    let (launch, run, out) = start_learning(&scratch, &[], 100);
+    kill_and_see_it_replaced(run, "learner", 0, Duration::from_secs(1));
     let (status, stderr) = launch.finish(Duration::from_secs(180));
     assert!(status.success(), "the run failed: {status}\n{stderr}");
     assert!(
@@ -114,13 +121,16 @@ fn a_killed_learner_restarts_from_its_checkpoint_and_the_run_completes() {
     assert_clean(run);
 }
 
-/// REINFORCE on the pole, as the reference for the deterministic runs below.
-fn uninterrupted_parameters(scratch: &Scratch, preset: &str, steps: &str) -> Vec<f64> {
+/// What the in-process loop learns in [`STEPS`] updates with 2 workers: the reference for
+/// the deterministic runs below.
+fn uninterrupted_parameters(scratch: &Scratch) -> Vec<f64> {
+    let preset = scratch.preset("pole", POLE);
     let out = scratch.path("uninterrupted");
+    let steps = STEPS.to_string();
     let launch = Launch::start(
-        preset,
+        &preset,
         &out,
-        &["--inprocess", "--workers", "2", "--steps", steps],
+        &["--inprocess", "--workers", "2", "--steps", &steps],
     );
     let (status, stderr) = launch.finish(WAIT);
     assert!(status.success(), "{stderr}");
@@ -130,20 +140,12 @@ fn uninterrupted_parameters(scratch: &Scratch, preset: &str, steps: &str) -> Vec
 #[test]
 fn a_deterministic_run_killed_anywhere_learns_exactly_what_the_uninterrupted_run_learns() {
     let scratch = Scratch::new("kill-deterministic");
-    let preset = scratch.preset("pole", POLE);
-    let steps = STEPS.to_string();
-    let expected = uninterrupted_parameters(&scratch, &preset, &steps);
-    let out = scratch.path("run");
-    let args = ["--workers", "2", "--steps", &steps, "--deterministic"];
-    let launch = Launch::start(&preset, &out, &args);
-    let run = launch.run_id(WAIT);
-    wait_for_rows(&out, 100, WAIT);
-    let learner = wait_for_service(run, "learner", 0, None, WAIT);
-    kill(learner);
-    wait_for_service(run, "learner", 0, Some(learner), Duration::from_secs(2));
+    let expected = uninterrupted_parameters(&scratch);
+    let (launch, run, out) = start_learning(&scratch, &["--deterministic"], 100);
+    // Every service is replaced, the learner first.
+    kill_and_see_it_replaced(run, "learner", 0, Duration::from_secs(2));
     wait_for_rows(&out, 300, WAIT);
-    let worker = wait_for_service(run, "worker", 1, None, WAIT);
-    kill(worker);
+    kill(wait_for_service(run, "worker", 1, None, WAIT));
     let (status, stderr) = launch.finish(Duration::from_secs(180));
     assert!(status.success(), "the run failed: {status}\n{stderr}");
     let summary = summary(&out);
@@ -157,14 +159,8 @@ fn a_deterministic_run_killed_anywhere_learns_exactly_what_the_uninterrupted_run
 #[test]
 fn resume_after_the_launcher_was_killed_learns_exactly_what_the_uninterrupted_run_learns() {
     let scratch = Scratch::new("resume");
-    let preset = scratch.preset("pole", POLE);
-    let steps = STEPS.to_string();
-    let expected = uninterrupted_parameters(&scratch, &preset, &steps);
-    let out = scratch.path("run");
-    let args = ["--workers", "2", "--steps", &steps, "--deterministic"];
-    let launch = Launch::start(&preset, &out, &args);
-    let run = launch.run_id(WAIT);
-    wait_for_rows(&out, 100, WAIT);
+    let expected = uninterrupted_parameters(&scratch);
+    let (launch, run, out) = start_learning(&scratch, &["--deterministic"], 100);
     launch.signal(libc::SIGKILL);
     let _ = launch.finish(Duration::from_secs(5));
     // Its services stop by themselves (parent-death signal); the learner checkpoints.
