@@ -12,7 +12,6 @@ mod output;
 mod plot;
 mod progress;
 mod supervisor;
-mod supervisor_run;
 
 use clap::{Parser, Subcommand};
 

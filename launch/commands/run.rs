@@ -112,7 +112,7 @@ pub fn run(args: RunArgs) -> Result<()> {
     let summary = if args.inprocess {
         run_inprocess(config, &out, resume)?
     } else {
-        crate::supervisor_run::run_services(&config, &out, args.spin_us, resume)?
+        crate::supervisor::run::run_services(&config, &out, args.spin_us, resume)?
     };
     println!(
         "{}: {} episodes, {} steps, eval mean return {:.2}, eval mean steps {:.1} -> {}",

@@ -7,6 +7,10 @@
 //! the learner can count everything they sent). Each child also asks the kernel for
 //! SIGTERM when the launcher dies (`PR_SET_PDEATHSIG`), so none outlives a killed launcher.
 
+mod fleet;
+pub mod run;
+mod tally;
+
 use std::fmt::Display;
 use std::os::unix::process::CommandExt;
 use std::path::PathBuf;

@@ -1,0 +1,243 @@
+//! `gprl run` across processes: the launcher creates every iceoryx2 service of the run
+//! (it knows the worker count), starts one learner and, per worker, a simulator and a
+//! rollout worker, turns the learner's reports into `metrics.csv` and the progress bar,
+//! and when the learner reports the target reached, stops the workers, the simulators and
+//! the learner in that order and writes `summary.json` with the run's episode accounting.
+//!
+//! A service that dies is replaced, and the run goes on:
+//! - a worker or its simulator: the pair is replaced whole (the worker's episodes live in
+//!   the simulator's environments); the episodes in flight are lost, never half-delivered,
+//!   and the new simulator numbers its episodes from a fresh range;
+//! - the learner: its replacement starts from the latest checkpoint; the workers hold
+//!   their finished episodes until it subscribes;
+//! - in a `--deterministic` run every episode is bound to the schedule, so any death
+//!   restarts every service from the latest checkpoint (the learner writes one as it is
+//!   stopped), which reproduces the uninterrupted run.
+//!
+//! A service that dies three times within ten seconds stops the run. On
+//! SIGINT or SIGTERM the launcher stops every child, cleans what they left, and fails with
+//! a clear message. No file of the run remains in `/dev/shm` or `/tmp/iceoryx2` either way.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use gprl_rl::evaluation::Evaluation;
+use gprl_rl::inprocess::UpdateStats;
+use gprl_wire::checkpoint;
+use gprl_wire::messages::{LearnerReport, ReportKind};
+use gprl_wire::{run as wire_run, Limits, RunId, RunServices, ServiceNames};
+
+use super::fleet::{Fleet, Replaced, Role, GRACE};
+use super::tally::{LearnerCounts, Tally};
+use crate::config::RunConfig;
+use crate::output::{RunOutput, Summary, CHECKPOINT_FILE};
+use crate::progress::Progress;
+
+/// The file in the output directory that holds the run's id.
+pub const RUN_ID_FILE: &str = "run_id";
+/// How long the launcher sleeps between looks at its children when no report arrives.
+const TICK: Duration = Duration::from_millis(50);
+/// Run `config` as services, writing the run's files into `out`; with `resume`, continue
+/// the run in `out` from its checkpoint.
+pub fn run_services(config: &RunConfig, out: &Path, spin_us: u64, resume: bool) -> Result<Summary> {
+    let run = RunId::fresh();
+    // What a launcher killed with SIGKILL left on this host (its services outlive it by
+    // at most the parent-death signal's delivery; their files stay until removed).
+    match wire_run::clean_stale_runs(run) {
+        Ok(cleaned) if !cleaned.is_empty() => eprintln!(
+            "removed the shared memory of {} dead run(s): {}",
+            cleaned.len(),
+            cleaned
+                .iter()
+                .map(|r| r.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        Ok(_) => {}
+        Err(err) => eprintln!("warning: could not check for dead runs' shared memory: {err}"),
+    }
+    if resume {
+        // The run this one continues ended moments ago, maybe killed: its files are ours
+        // to remove, however young.
+        let previous = std::fs::read_to_string(out.join(RUN_ID_FILE))
+            .ok()
+            .and_then(|text| text.trim().parse::<RunId>().ok());
+        if let Some(previous) = previous {
+            if let Err(err) = wire_run::clean_dead_run(previous) {
+                eprintln!("warning: could not remove the shared memory of run {previous}: {err}");
+            }
+        }
+    }
+    let result = supervise(config, out, run, spin_us, resume);
+    // Whatever happened, the children are gone now (supervise's guard reaped them):
+    // remove what a killed one could not, then the run's own domain.
+    let cleaned = wire_run::clean_dead_nodes(run).and_then(|_| wire_run::release_domain(run));
+    let summary = result?;
+    cleaned.context("clean up the run's shared memory")?;
+    Ok(summary)
+}
+
+fn supervise(
+    config: &RunConfig,
+    out: &Path,
+    run: RunId,
+    spin_us: u64,
+    resume: bool,
+) -> Result<Summary> {
+    let checkpoint_path = out.join(CHECKPOINT_FILE);
+    let mut config = config.clone();
+    let (mut output, resumed) = if resume {
+        let counters = checkpoint::load_counters(&checkpoint_path)?;
+        config.preset = counters.preset.clone();
+        let output = RunOutput::resume(out, &config, &counters.stats, counters.wall_s)?;
+        (output, Some(counters))
+    } else {
+        (RunOutput::create(out, &config)?, None)
+    };
+    let config = &config;
+    // The run's id names its shared-memory files: written first, so whoever watches the
+    // run (the integration tests) can check that none is left behind.
+    let id_path = out.join(RUN_ID_FILE);
+    std::fs::write(&id_path, format!("{run}\n"))
+        .with_context(|| format!("write {}", id_path.display()))?;
+    let node = wire_run::node(run, "launcher")?;
+    let names = ServiceNames::new(run);
+    let limits = Limits {
+        workers: config.run.workers,
+        envs_per_worker: config.run.envs_per_worker,
+        max_episode_steps: config.env.max_steps(),
+    };
+    let services =
+        RunServices::create(&node, &names, limits).context("create the run's services")?;
+    let learner_reports = services.learner_reports.receiver()?;
+    let worker_reports = services.worker_reports.receiver()?;
+
+    let mut fleet = Fleet::new(config, out, run, spin_us)?;
+    fleet.start_all(resumed.as_ref().map(|c| c.stats.updates))?;
+    let progress = Progress::new(config.target());
+    let mut tally = Tally::default();
+    let mut stats: Option<UpdateStats> = resumed.map(|c| c.stats);
+    while tally.finished.is_none() {
+        learner_reports.wait(Duration::ZERO, TICK)?;
+        tally.take_learner_reports(&learner_reports)?;
+        tally.take_worker_reports(&worker_reports)?;
+        for exit in fleet.children.reap()? {
+            let replaced = fleet.replace(exit, &mut tally, &learner_reports, &worker_reports);
+            // What the dead reported before they died counts, then the rewind.
+            record_updates(&mut tally, &mut output, &progress, &mut stats)?;
+            match replaced {
+                Ok(Replaced::LearnerWentBackTo(from)) => {
+                    // The learner went back to its checkpoint: so do the metrics.
+                    output.rewind(from.as_ref().map_or(0, |s| s.updates))?;
+                    stats = from;
+                }
+                Ok(Replaced::WorkerPair) => {}
+                Err(err) => {
+                    progress.finish();
+                    return Err(err);
+                }
+            }
+        }
+        record_updates(&mut tally, &mut output, &progress, &mut stats)?;
+        if wire_run::stop_requested(&node) {
+            progress.finish();
+            bail!("interrupted: stopped every service of the run");
+        }
+    }
+    progress.finish();
+
+    // Workers first: once they are gone, everything they published is in the learner's
+    // buffer, and the learner's closing count can be checked against theirs.
+    let mut unclean = fleet
+        .children
+        .stop_where(|role| matches!(role, Role::Worker(_)));
+    unclean.extend(
+        fleet
+            .children
+            .stop_where(|role| matches!(role, Role::Simulator(_))),
+    );
+    // Each worker's last report says it is closing; wait briefly for stragglers.
+    let deadline = Instant::now() + GRACE;
+    loop {
+        tally.take_worker_reports(&worker_reports)?;
+        if tally.workers_closed() == config.run.workers as usize || Instant::now() > deadline {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    unclean.extend(fleet.children.stop_where(|role| *role == Role::Learner));
+    tally.take_learner_reports(&learner_reports)?;
+    if !unclean.is_empty() {
+        bail!("services did not stop cleanly: {}", unclean.join(", "));
+    }
+    let restarts = fleet.restarts;
+    drop(fleet);
+    drop(services);
+
+    let finished = tally
+        .finished
+        .context("the learner finished without a report")?;
+    let closing = tally
+        .learner
+        .filter(|r| r.kind == ReportKind::Closing)
+        .context("the learner stopped without its closing report")?;
+    let last = stats.unwrap_or_else(|| update_stats(&finished));
+    let eval = Evaluation {
+        mean_return: finished.eval_mean_return,
+        mean_steps: finished.eval_mean_steps,
+        terminated_fraction: f64::NAN,
+    };
+    let learned = tally.learner_banked.plus(&LearnerCounts::of(&closing));
+    let (published, discarded) = tally.worker_totals();
+    let lost = published.saturating_sub(learned.received);
+    let mut summary = Summary::new(config, false, &last, &eval, output.wall_s());
+    summary.stale_episodes = learned.stale;
+    summary.dropped_episodes = learned.refused + lost;
+    summary.episodes_published = published;
+    summary.episodes_received = learned.received;
+    summary.duplicate_episodes = learned.duplicates;
+    summary.discarded_episodes = discarded;
+    summary.lost_episodes = lost;
+    summary.worker_restarts = restarts.worker;
+    summary.simulator_restarts = restarts.simulator;
+    summary.learner_restarts = restarts.learner;
+    let parameters = read_parameters(out)?;
+    output.finish(&summary, &parameters)?;
+    Ok(summary)
+}
+
+/// Write the learner's update reports that arrived into `metrics.csv` and the progress bar.
+fn record_updates(
+    tally: &mut Tally,
+    output: &mut RunOutput,
+    progress: &Progress,
+    stats: &mut Option<UpdateStats>,
+) -> Result<()> {
+    for report in tally.updates.drain(..) {
+        let current = update_stats(&report);
+        output.row(&current, None)?;
+        progress.update(&current, output.wall_s());
+        *stats = Some(current);
+    }
+    Ok(())
+}
+
+fn update_stats(report: &LearnerReport) -> UpdateStats {
+    UpdateStats {
+        updates: report.updates,
+        episodes: report.episodes,
+        env_steps: report.env_steps,
+        mean_return: report.mean_return,
+        mean_steps: report.mean_steps,
+        basis_size: report.basis_size as usize,
+    }
+}
+
+/// The learned parameters the learner wrote when it reached the target.
+fn read_parameters(out: &Path) -> Result<Vec<f64>> {
+    let path = out.join("parameters.json");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("read {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parse {}", path.display()))
+}

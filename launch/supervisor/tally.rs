@@ -1,0 +1,104 @@
+//! The run's episode accounting: what the learner and the workers reported, summed over
+//! the incarnations a run's restarts make.
+
+use std::collections::BTreeMap;
+
+use anyhow::Result;
+use gprl_wire::messages::{LearnerReport, ReportKind, WorkerReport};
+use gprl_wire::Receiver;
+
+/// The learner's episode counts, as one incarnation reported them.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LearnerCounts {
+    pub received: u64,
+    pub stale: u64,
+    pub refused: u64,
+    pub duplicates: u64,
+}
+
+impl LearnerCounts {
+    pub fn of(report: &LearnerReport) -> Self {
+        Self {
+            received: report.received,
+            stale: report.stale,
+            refused: report.refused,
+            duplicates: report.duplicates,
+        }
+    }
+
+    pub fn plus(&self, other: &Self) -> Self {
+        Self {
+            received: self.received + other.received,
+            stale: self.stale + other.stale,
+            refused: self.refused + other.refused,
+            duplicates: self.duplicates + other.duplicates,
+        }
+    }
+}
+
+/// What the services reported, across their incarnations.
+#[derive(Default)]
+pub struct Tally {
+    /// Update reports not yet written to the metrics.
+    pub updates: Vec<LearnerReport>,
+    /// The latest report of the current learner incarnation.
+    pub learner: Option<LearnerReport>,
+    /// The counts of learner incarnations that are gone.
+    pub learner_banked: LearnerCounts,
+    pub finished: Option<LearnerReport>,
+    /// The latest report of each worker's current incarnation.
+    workers: BTreeMap<u32, WorkerReport>,
+    /// Published and discarded by worker incarnations that are gone.
+    banked_published: u64,
+    banked_discarded: u64,
+}
+
+impl Tally {
+    /// Read the learner's reports; its update reports wait in `updates`.
+    pub fn take_learner_reports(&mut self, receiver: &Receiver<LearnerReport, ()>) -> Result<()> {
+        while let Some(sample) = receiver.receive()? {
+            let report = *sample.payload();
+            match report.kind {
+                ReportKind::Update => self.updates.push(report),
+                ReportKind::Finished => self.finished = Some(report),
+                ReportKind::Closing => {}
+            }
+            self.learner = Some(report);
+        }
+        Ok(())
+    }
+
+    pub fn take_worker_reports(&mut self, receiver: &Receiver<WorkerReport, ()>) -> Result<()> {
+        while let Some(sample) = receiver.receive()? {
+            let report = *sample.payload();
+            self.workers.insert(report.worker, report);
+        }
+        Ok(())
+    }
+
+    pub fn bank_learner(&mut self) {
+        if let Some(report) = self.learner.take() {
+            self.learner_banked = self.learner_banked.plus(&LearnerCounts::of(&report));
+        }
+    }
+
+    pub fn bank_worker(&mut self, worker: u32) {
+        if let Some(report) = self.workers.remove(&worker) {
+            self.banked_published += report.published;
+            self.banked_discarded += report.discarded;
+        }
+    }
+
+    pub fn workers_closed(&self) -> usize {
+        self.workers.values().filter(|w| w.closing != 0).count()
+    }
+
+    /// Episodes published and discarded by every worker incarnation.
+    pub fn worker_totals(&self) -> (u64, u64) {
+        let current = self.workers.values();
+        (
+            self.banked_published + current.clone().map(|w| w.published).sum::<u64>(),
+            self.banked_discarded + current.map(|w| w.discarded).sum::<u64>(),
+        )
+    }
+}
