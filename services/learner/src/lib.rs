@@ -94,6 +94,33 @@ struct Counts {
     duplicates: u64,
 }
 
+/// The (worker, index) of the latest episodes, to catch one arriving twice. Bounded, so a
+/// long run's learner does not grow with every episode it ever received: a duplicate would
+/// come from a wire fault, moments after the original, not hours later.
+#[derive(Default)]
+struct RecentEpisodes {
+    order: VecDeque<(u32, u64)>,
+    set: HashSet<(u32, u64)>,
+}
+
+impl RecentEpisodes {
+    const CAPACITY: usize = 4096;
+
+    /// Whether this is the first arrival of the episode among the recent ones.
+    fn first_arrival(&mut self, worker: u32, index: u64) -> bool {
+        if !self.set.insert((worker, index)) {
+            return false;
+        }
+        self.order.push_back((worker, index));
+        if self.order.len() > Self::CAPACITY {
+            if let Some(oldest) = self.order.pop_front() {
+                self.set.remove(&oldest);
+            }
+        }
+        true
+    }
+}
+
 /// Episodes that arrived and wait to be consumed.
 enum Queue {
     /// Any order: the first E usable episodes make an update.
@@ -181,7 +208,7 @@ pub fn learn<L: Learner>(
     } else {
         Queue::Arrival(VecDeque::new())
     };
-    let mut seen = HashSet::new();
+    let mut seen = RecentEpisodes::default();
     let mut counts = Counts::default();
     let mut stats: Option<UpdateStats> = options.resumed.as_ref().map(|r| r.stats.clone());
     let mut checkpointed = stats.as_ref().map(|s| s.updates);
@@ -250,7 +277,7 @@ pub fn learn<L: Learner>(
                 }
             };
             drop(sample);
-            if !seen.insert((episode.worker, episode.index)) {
+            if !seen.first_arrival(episode.worker, episode.index) {
                 counts.duplicates += 1;
             } else if finish.is_none() {
                 // Target reached: only counted from now on.
@@ -403,4 +430,23 @@ fn publish_report(
         .send_copy(report)
         .map_err(|e| WireError::ipc("send a report", e))?;
     reports.notify()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::RecentEpisodes;
+
+    #[test]
+    fn a_repeated_episode_is_caught_and_the_memory_of_them_is_bounded() {
+        let mut seen = RecentEpisodes::default();
+        assert!(seen.first_arrival(0, 7));
+        assert!(seen.first_arrival(1, 7));
+        assert!(!seen.first_arrival(0, 7));
+        for index in 0..3 * RecentEpisodes::CAPACITY as u64 {
+            assert!(seen.first_arrival(2, index));
+            assert!(!seen.first_arrival(2, index));
+        }
+        assert_eq!(seen.set.len(), RecentEpisodes::CAPACITY);
+        assert_eq!(seen.order.len(), RecentEpisodes::CAPACITY);
+    }
 }
