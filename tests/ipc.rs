@@ -135,6 +135,48 @@ fn deterministic_services_learn_what_the_inprocess_loop_learns() {
     }
 }
 
+/// `metrics.csv` without its wall-clock column.
+fn metrics_without_time(out: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(out.join("metrics.csv")).expect("metrics.csv");
+    text.lines()
+        .map(|row| {
+            let mut cells: Vec<&str> = row.split(',').collect();
+            cells.remove(3); // wall_s
+            cells.join(",")
+        })
+        .collect()
+}
+
+#[test]
+fn deterministic_services_write_the_metrics_of_the_inprocess_loop_evaluations_included() {
+    let scratch = Scratch::new("metrics");
+    let preset = scratch.preset("pole", GP_POLE);
+    let layout = [
+        "--workers",
+        "2",
+        "--steps",
+        "6",
+        "--set",
+        "evaluation.every=2",
+    ];
+    let single = scratch.path("inprocess");
+    run_ok(&preset, &single, &[&layout[..], &["--inprocess"]].concat());
+    let multi = scratch.path("services");
+    run_ok(
+        &preset,
+        &multi,
+        &[&layout[..], &["--deterministic"]].concat(),
+    );
+    let rows = metrics_without_time(&single);
+    assert_eq!(rows.len(), 7, "{rows:?}");
+    // Every second row carries an evaluation.
+    assert!(
+        rows[2].split(',').nth(6).is_some_and(|c| !c.is_empty()),
+        "{rows:?}"
+    );
+    assert_eq!(metrics_without_time(&multi), rows);
+}
+
 #[test]
 fn one_and_four_workers_both_complete() {
     let scratch = Scratch::new("scaling");

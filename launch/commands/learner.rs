@@ -46,6 +46,7 @@ pub fn run(args: LearnerArgs) -> Result<()> {
         target: config.target(),
         deterministic: config.run.deterministic,
         spin: args.service.spin(),
+        eval_every: config.evaluation.every,
         resumed: None,
         checkpoints: Checkpoints {
             path: args.out.join(CHECKPOINT_FILE),
@@ -95,9 +96,15 @@ impl LearnerVisitor for Learn<'_> {
         } else {
             fresh
         };
-        gprl_learner::learn(&mut learner, options, |learner| {
-            let mut eval_env = config.env.build(config.evaluation.max_steps);
+        let mut eval_env = config.env.build(config.evaluation.max_steps);
+        let greedy_evaluation = |learner: &L| {
             let eval = evaluate(learner, eval_env.as_mut(), config.evaluation.episodes);
+            FinalEvaluation {
+                mean_return: eval.mean_return,
+                mean_steps: eval.mean_steps,
+            }
+        };
+        let finished = |learner: &L| {
             let path = out.join("parameters.json");
             let written = serde_json::to_string(&learner.parameters())
                 .map_err(anyhow::Error::from)
@@ -105,10 +112,7 @@ impl LearnerVisitor for Learn<'_> {
             if let Err(err) = written {
                 tracing::error!("could not write {}: {err:#}", path.display());
             }
-            FinalEvaluation {
-                mean_return: eval.mean_return,
-                mean_steps: eval.mean_steps,
-            }
-        })
+        };
+        gprl_learner::learn(&mut learner, options, greedy_evaluation, finished)
     }
 }

@@ -216,7 +216,13 @@ fn record_updates(
 ) -> Result<()> {
     for report in tally.updates.drain(..) {
         let current = update_stats(&report);
-        output.row(&current, None)?;
+        // The learner evaluates every `evaluation.every` updates; the rest carry NaN.
+        let evaluation = report.eval_mean_steps.is_finite().then_some(Evaluation {
+            mean_return: report.eval_mean_return,
+            mean_steps: report.eval_mean_steps,
+            terminated_fraction: f64::NAN,
+        });
+        output.row(&current, evaluation.as_ref())?;
         progress.update(&current, output.wall_s());
         *stats = Some(current);
     }

@@ -41,6 +41,8 @@ pub struct LearnerOptions {
     pub deterministic: bool,
     /// How long to poll for episodes before sleeping on the event service.
     pub spin: Duration,
+    /// Evaluate the greedy policy every this many updates (0: only at the target).
+    pub eval_every: u64,
     /// The counters of the checkpoint the learner was restored from (`None`: a fresh start).
     pub resumed: Option<ResumedFrom>,
     pub checkpoints: Checkpoints,
@@ -64,7 +66,7 @@ pub struct Checkpoints {
     pub preset: String,
 }
 
-/// The greedy evaluation of the final policy, from the caller's `finish` callback.
+/// A greedy evaluation of the policy, from the caller's `evaluate` callback.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct FinalEvaluation {
     pub mean_return: f64,
@@ -157,12 +159,14 @@ impl Queue {
     }
 }
 
-/// Learn from the workers' episodes until stopped by SIGINT or SIGTERM. `finish` runs
-/// once, when the target is reached (evaluate, save parameters).
+/// Learn from the workers' episodes until stopped by SIGINT or SIGTERM. `evaluate` runs
+/// every `options.eval_every` updates and when the target is reached; `finished` runs
+/// once, when the target is reached (save the parameters).
 pub fn learn<L: Learner>(
     learner: &mut L,
     options: LearnerOptions,
-    finish: impl FnOnce(&L) -> FinalEvaluation,
+    mut evaluate: impl FnMut(&L) -> FinalEvaluation,
+    finished: impl FnOnce(&L),
 ) -> Result<UpdateStats, LearnerError> {
     let started = Instant::now();
     let node = run::node(options.run, "learner")?;
@@ -212,19 +216,15 @@ pub fn learn<L: Learner>(
     let mut counts = Counts::default();
     let mut stats: Option<UpdateStats> = options.resumed.as_ref().map(|r| r.stats.clone());
     let mut checkpointed = stats.as_ref().map(|s| s.updates);
-    let mut finish = Some(finish);
+    // `Some` until the target is reached.
+    let mut finished = Some(finished);
     let mut version = version_of(&options);
     if let Some(current) = stats.as_ref().filter(|s| s.reached(options.target)) {
         // Restored after the target was reached: only the evaluation is left to do.
-        if let Some(finish) = finish.take() {
-            publish_finished(
-                &reports,
-                &options,
-                current,
-                &counts,
-                started,
-                finish(learner),
-            )?;
+        if let Some(finished) = finished.take() {
+            let evaluation = evaluate(learner);
+            finished(learner);
+            publish_finished(&reports, &options, current, &counts, started, evaluation)?;
         }
     }
     for turn in 1u64.. {
@@ -279,7 +279,7 @@ pub fn learn<L: Learner>(
             drop(sample);
             if !seen.first_arrival(episode.worker, episode.index) {
                 counts.duplicates += 1;
-            } else if finish.is_none() {
+            } else if finished.is_none() {
                 // Target reached: only counted from now on.
             } else if batching.on_policy
                 && !options.deterministic
@@ -291,7 +291,7 @@ pub fn learn<L: Learner>(
             }
         }
 
-        while finish.is_some() {
+        while finished.is_some() {
             let Some(batch) = queue.next_batch(version, batching.episodes_per_update) else {
                 break;
             };
@@ -305,10 +305,14 @@ pub fn learn<L: Learner>(
                 &encode_snapshot(&learner.snapshot())?,
             )?;
             let current = UpdateStats::after(stats.as_ref(), &batch, learner.basis_size());
-            publish_report(
-                &reports,
-                report(&options, &current, &counts, started, ReportKind::Update),
-            )?;
+            let evaluation = (options.eval_every > 0 && version % options.eval_every == 0)
+                .then(|| evaluate(learner));
+            let mut update = report(&options, &current, &counts, started, ReportKind::Update);
+            if let Some(evaluation) = evaluation {
+                update.eval_mean_return = evaluation.mean_return;
+                update.eval_mean_steps = evaluation.mean_steps;
+            }
+            publish_report(&reports, update)?;
             // On-policy: what waited in the queue was collected with the old version.
             if let Queue::Arrival(waiting) = &mut queue {
                 if batching.on_policy {
@@ -323,8 +327,9 @@ pub fn learn<L: Learner>(
             let reached = current.reached(options.target);
             stats = Some(current);
             if reached {
-                if let (Some(finish), Some(current)) = (finish.take(), stats.as_ref()) {
-                    let evaluation = finish(learner);
+                if let (Some(finished), Some(current)) = (finished.take(), stats.as_ref()) {
+                    let evaluation = evaluation.unwrap_or_else(|| evaluate(learner));
+                    finished(learner);
                     publish_finished(&reports, &options, current, &counts, started, evaluation)?;
                 }
             }
