@@ -68,7 +68,8 @@ pub struct Summary {
     /// Published episodes no learner counted: they were in a killed learner's buffer, or
     /// arrived after its last report.
     pub lost_episodes: u64,
-    /// Episodes the workers published, and the learner received (services only; the
+    /// Episodes the workers reported publishing (a worker killed between sending an
+    /// episode and its report is one short), and the learner received (services only; the
     /// in-process loop hands every episode over directly and reports its count).
     pub episodes_published: u64,
     pub episodes_received: u64,

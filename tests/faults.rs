@@ -82,9 +82,12 @@ fn a_killed_worker_and_a_killed_simulator_are_replaced_and_no_published_episode_
     assert_eq!(count(&summary, "learner_restarts"), 0, "{summary}");
     assert_eq!(count(&summary, "gradient_steps"), STEPS);
     // The episodes in flight died with their processes; every published one arrived, once.
-    assert_eq!(
-        count(&summary, "episodes_published"),
-        count(&summary, "episodes_received"),
+    // A worker killed between sending an episode and reporting it is one short in the
+    // workers' count: the learner may have received up to one more per kill.
+    let published = count(&summary, "episodes_published");
+    let received = count(&summary, "episodes_received");
+    assert!(
+        published <= received && received <= published + 2,
         "{summary}"
     );
     assert_eq!(count(&summary, "lost_episodes"), 0, "{summary}");
