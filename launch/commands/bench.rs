@@ -226,7 +226,7 @@ fn pipeline(
     let summary = if inprocess {
         crate::commands::run::run_inprocess(config, &out, false)?
     } else {
-        crate::supervisor::run::run_services(&config, &out, args.spin_us, false)?
+        crate::supervisor::run::run_services(&config, &out, args.spin_us, None)?
     };
     let cpu = cpu_of_self_and_children() - cpu_before;
     Ok(Throughput {

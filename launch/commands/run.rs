@@ -83,7 +83,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         (Some(preset), None) => {
             let config = config::resolve(preset, &args.overrides())?;
             let out = args.out.clone().unwrap_or_else(|| default_out_dir(&config));
-            (config, out, false)
+            (config, out, None)
         }
         (None, Some(dir)) => {
             if args.out.as_ref().is_some_and(|out| out != dir) {
@@ -99,18 +99,20 @@ pub fn run(args: RunArgs) -> Result<()> {
             }
             // A truncated, corrupted or incompatible checkpoint is bad input: refused
             // before anything runs, the file left as it is.
-            checkpoint::load_counters(&checkpoint)
+            let counters = checkpoint::load_counters(&checkpoint)
                 .map_err(|err| bad_input(format!("--resume {}: {err}", dir.display())))?;
-            let config = config::resolve(
+            let mut config = config::resolve(
                 &dir.join("config.toml").to_string_lossy(),
                 &args.overrides(),
             )?;
-            (config, dir.clone(), true)
+            // The run's name, not the path of its config.toml.
+            config.preset = counters.preset.clone();
+            (config, dir.clone(), Some(counters))
         }
         _ => unreachable!("clap requires exactly one of PRESET and --resume"),
     };
     let summary = if args.inprocess {
-        run_inprocess(config, &out, resume)?
+        run_inprocess(config, &out, resume.is_some())?
     } else {
         crate::supervisor::run::run_services(&config, &out, args.spin_us, resume)?
     };
@@ -165,13 +167,12 @@ impl LearnerVisitor for InProcess<'_> {
 
     fn visit<L: Learner + Send + 'static>(self, fresh: L) -> Result<Summary> {
         let Self {
-            mut config,
+            config,
             out,
             resume,
         } = self;
         let (mut learner, resumed, mut output) = if resume {
             let checkpoint: LearnerCheckpoint<L> = checkpoint::load(&out.join(CHECKPOINT_FILE))?;
-            config.preset = checkpoint.preset;
             let output = RunOutput::resume(out, &config, &checkpoint.stats, checkpoint.wall_s)?;
             (checkpoint.learner, Some(checkpoint.stats), output)
         } else {

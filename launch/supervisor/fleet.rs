@@ -188,7 +188,7 @@ impl<'a> Fleet<'a> {
             tally.bank_learner();
         }
         for worker in 0..self.config.run.workers {
-            if stopping(&Role::Worker(worker)) || exit.role == Role::Worker(worker) {
+            if stopping(&Role::Worker(worker)) {
                 tally.bank_worker(worker);
             }
         }

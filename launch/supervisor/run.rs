@@ -24,14 +24,14 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use gprl_rl::evaluation::Evaluation;
 use gprl_rl::inprocess::UpdateStats;
-use gprl_wire::checkpoint;
+use gprl_wire::checkpoint::CheckpointCounters;
 use gprl_wire::messages::{LearnerReport, ReportKind};
 use gprl_wire::{run as wire_run, Limits, RunId, RunServices, ServiceNames};
 
 use super::fleet::{Fleet, Replaced, Role, GRACE};
 use super::tally::{LearnerCounts, Tally};
 use crate::config::RunConfig;
-use crate::output::{RunOutput, Summary, CHECKPOINT_FILE};
+use crate::output::{RunOutput, Summary};
 use crate::progress::Progress;
 
 /// The file in the output directory that holds the run's id.
@@ -40,7 +40,12 @@ pub const RUN_ID_FILE: &str = "run_id";
 const TICK: Duration = Duration::from_millis(50);
 /// Run `config` as services, writing the run's files into `out`; with `resume`, continue
 /// the run in `out` from its checkpoint.
-pub fn run_services(config: &RunConfig, out: &Path, spin_us: u64, resume: bool) -> Result<Summary> {
+pub fn run_services(
+    config: &RunConfig,
+    out: &Path,
+    spin_us: u64,
+    resumed: Option<CheckpointCounters>,
+) -> Result<Summary> {
     let run = RunId::fresh();
     // What a launcher killed with SIGKILL left on this host (its services outlive it by
     // at most the parent-death signal's delivery; their files stay until removed).
@@ -57,7 +62,7 @@ pub fn run_services(config: &RunConfig, out: &Path, spin_us: u64, resume: bool) 
         Ok(_) => {}
         Err(err) => eprintln!("warning: could not check for dead runs' shared memory: {err}"),
     }
-    if resume {
+    if resumed.is_some() {
         // The run this one continues ended moments ago, maybe killed: its files are ours
         // to remove, however young.
         let previous = std::fs::read_to_string(out.join(RUN_ID_FILE))
@@ -69,7 +74,7 @@ pub fn run_services(config: &RunConfig, out: &Path, spin_us: u64, resume: bool) 
             }
         }
     }
-    let result = supervise(config, out, run, spin_us, resume);
+    let result = supervise(config, out, run, spin_us, resumed);
     // Whatever happened, the children are gone now (supervise's guard reaped them):
     // remove what a killed one could not, then the run's own domain.
     let cleaned = wire_run::clean_dead_nodes(run).and_then(|_| wire_run::release_domain(run));
@@ -83,19 +88,12 @@ fn supervise(
     out: &Path,
     run: RunId,
     spin_us: u64,
-    resume: bool,
+    resumed: Option<CheckpointCounters>,
 ) -> Result<Summary> {
-    let checkpoint_path = out.join(CHECKPOINT_FILE);
-    let mut config = config.clone();
-    let (mut output, resumed) = if resume {
-        let counters = checkpoint::load_counters(&checkpoint_path)?;
-        config.preset = counters.preset.clone();
-        let output = RunOutput::resume(out, &config, &counters.stats, counters.wall_s)?;
-        (output, Some(counters))
-    } else {
-        (RunOutput::create(out, &config)?, None)
+    let mut output = match &resumed {
+        Some(counters) => RunOutput::resume(out, config, &counters.stats, counters.wall_s)?,
+        None => RunOutput::create(out, config)?,
     };
-    let config = &config;
     // The run's id names its shared-memory files: written first, so whoever watches the
     // run (the integration tests) can check that none is left behind.
     let id_path = out.join(RUN_ID_FILE);
@@ -183,11 +181,7 @@ fn supervise(
         .filter(|r| r.kind == ReportKind::Closing)
         .context("the learner stopped without its closing report")?;
     let last = stats.unwrap_or_else(|| update_stats(&finished));
-    let eval = Evaluation {
-        mean_return: finished.eval_mean_return,
-        mean_steps: finished.eval_mean_steps,
-        terminated_fraction: f64::NAN,
-    };
+    let eval = reported_evaluation(&finished);
     let learned = tally.learner_banked.plus(&LearnerCounts::of(&closing));
     let (published, discarded) = tally.worker_totals();
     let lost = published.saturating_sub(learned.received);
@@ -217,16 +211,24 @@ fn record_updates(
     for report in tally.updates.drain(..) {
         let current = update_stats(&report);
         // The learner evaluates every `evaluation.every` updates; the rest carry NaN.
-        let evaluation = report.eval_mean_steps.is_finite().then_some(Evaluation {
-            mean_return: report.eval_mean_return,
-            mean_steps: report.eval_mean_steps,
-            terminated_fraction: f64::NAN,
-        });
-        output.row(&current, evaluation.as_ref())?;
+        let evaluation = reported_evaluation(&report);
+        output.row(
+            &current,
+            evaluation.mean_steps.is_finite().then_some(&evaluation),
+        )?;
         progress.update(&current, output.wall_s());
         *stats = Some(current);
     }
     Ok(())
+}
+
+/// The greedy evaluation a learner report carries (NaN when it carries none).
+fn reported_evaluation(report: &LearnerReport) -> Evaluation {
+    Evaluation {
+        mean_return: report.eval_mean_return,
+        mean_steps: report.eval_mean_steps,
+        terminated_fraction: f64::NAN,
+    }
 }
 
 fn update_stats(report: &LearnerReport) -> UpdateStats {

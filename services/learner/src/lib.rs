@@ -224,7 +224,15 @@ pub fn learn<L: Learner>(
         if let Some(finished) = finished.take() {
             let evaluation = evaluate(learner);
             finished(learner);
-            publish_finished(&reports, &options, current, &counts, started, evaluation)?;
+            let last = report(
+                &options,
+                current,
+                &counts,
+                started,
+                ReportKind::Finished,
+                Some(evaluation),
+            );
+            publish_report(&reports, last)?;
         }
     }
     for turn in 1u64.. {
@@ -307,11 +315,14 @@ pub fn learn<L: Learner>(
             let current = UpdateStats::after(stats.as_ref(), &batch, learner.basis_size());
             let evaluation = (options.eval_every > 0 && version % options.eval_every == 0)
                 .then(|| evaluate(learner));
-            let mut update = report(&options, &current, &counts, started, ReportKind::Update);
-            if let Some(evaluation) = evaluation {
-                update.eval_mean_return = evaluation.mean_return;
-                update.eval_mean_steps = evaluation.mean_steps;
-            }
+            let update = report(
+                &options,
+                &current,
+                &counts,
+                started,
+                ReportKind::Update,
+                evaluation,
+            );
             publish_report(&reports, update)?;
             // On-policy: what waited in the queue was collected with the old version.
             if let Queue::Arrival(waiting) = &mut queue {
@@ -330,7 +341,15 @@ pub fn learn<L: Learner>(
                 if let (Some(finished), Some(current)) = (finished.take(), stats.as_ref()) {
                     let evaluation = evaluation.unwrap_or_else(|| evaluate(learner));
                     finished(learner);
-                    publish_finished(&reports, &options, current, &counts, started, evaluation)?;
+                    let last = report(
+                        &options,
+                        current,
+                        &counts,
+                        started,
+                        ReportKind::Finished,
+                        Some(evaluation),
+                    );
+                    publish_report(&reports, last)?;
                 }
             }
         }
@@ -354,7 +373,14 @@ pub fn learn<L: Learner>(
     });
     publish_report(
         &reports,
-        report(&options, &current, &counts, started, ReportKind::Closing),
+        report(
+            &options,
+            &current,
+            &counts,
+            started,
+            ReportKind::Closing,
+            None,
+        ),
     )?;
     Ok(current)
 }
@@ -362,20 +388,6 @@ pub fn learn<L: Learner>(
 /// The version of the first snapshot: the checkpoint's, or 0.
 fn version_of(options: &LearnerOptions) -> u64 {
     options.resumed.as_ref().map_or(0, |r| r.stats.updates)
-}
-
-fn publish_finished(
-    reports: &Sender<LearnerReport, ()>,
-    options: &LearnerOptions,
-    stats: &UpdateStats,
-    counts: &Counts,
-    started: Instant,
-    evaluation: FinalEvaluation,
-) -> Result<(), WireError> {
-    let mut last = report(options, stats, counts, started, ReportKind::Finished);
-    last.eval_mean_return = evaluation.mean_return;
-    last.eval_mean_steps = evaluation.mean_steps;
-    publish_report(reports, last)
 }
 
 fn publish_snapshot(
@@ -406,6 +418,7 @@ fn report(
     counts: &Counts,
     started: Instant,
     kind: ReportKind,
+    evaluation: Option<FinalEvaluation>,
 ) -> LearnerReport {
     LearnerReport {
         run_id: options.run.0,
@@ -421,8 +434,8 @@ fn report(
         duplicates: counts.duplicates,
         wall_s: started.elapsed().as_secs_f64(),
         kind,
-        eval_mean_return: f64::NAN,
-        eval_mean_steps: f64::NAN,
+        eval_mean_return: evaluation.map_or(f64::NAN, |e| e.mean_return),
+        eval_mean_steps: evaluation.map_or(f64::NAN, |e| e.mean_steps),
     }
 }
 

@@ -14,10 +14,10 @@
 //!
 //! When the learner is gone (killed, and not yet replaced) or has not connected to this
 //! worker yet, a finished episode waits in the worker until a learner takes it: it is
-//! never sent into the void. A learner
-//! that restarts from a checkpoint publishes an older version than the worker holds; an
-//! episode collected with a version newer than the latest snapshot belongs to a future the
-//! learner lost, and is discarded (counted) instead of published.
+//! never sent into the void. A learner that restarts from a checkpoint publishes an older
+//! version than the worker holds; an episode collected with a version newer than the
+//! latest snapshot belongs to a future the learner lost, and is discarded (counted)
+//! instead of published.
 
 use std::time::Duration;
 
