@@ -11,6 +11,7 @@ use gprl_rl::driver::{Cadence, Target};
 use gprl_rl::envs::EnvConfig;
 use gprl_rl::evaluation::Evaluator;
 use gprl_rl::schedule::Schedule;
+use gprl_rl::step_cost::StepCost;
 use gprl_rl::Environment;
 use serde::{Deserialize, Serialize};
 use toml::{Table, Value};
@@ -92,6 +93,8 @@ pub struct RunConfig {
     pub env: EnvConfig,
     pub algorithm: AlgorithmConfig,
     pub evaluation: EvaluationSettings,
+    /// The `[simulator]` table: a made-up cost per environment step.
+    pub simulator: StepCost,
 }
 
 impl RunConfig {
@@ -101,6 +104,11 @@ impl RunConfig {
         self.env
             .build(None)
             .map_err(|e| bad_input(format!("run.env `{}`: {e}", self.run.env)))
+    }
+
+    /// A training environment of `worker`'s simulator, with the `[simulator]` step cost.
+    pub fn make_worker_env(&self, worker: u32) -> Result<Box<dyn Environment>> {
+        Ok(self.simulator.wrap(worker, self.make_env()?))
     }
 
     /// An evaluation environment, with the evaluation's step limit.
@@ -156,12 +164,15 @@ impl RunConfig {
             env: &'a EnvConfig,
             algorithm: &'a AlgorithmConfig,
             evaluation: &'a EvaluationSettings,
+            #[serde(skip_serializing_if = "StepCost::is_none")]
+            simulator: &'a StepCost,
         }
         let resolved = Resolved {
             run: &self.run,
             env: &self.env,
             algorithm: &self.algorithm,
             evaluation: &self.evaluation,
+            simulator: &self.simulator,
         };
         let body =
             toml::to_string_pretty(&resolved).context("serialise the resolved configuration")?;
@@ -326,9 +337,13 @@ fn typed<T: serde::de::DeserializeOwned>(prefix: &str, value: Value) -> Result<T
 
 fn from_table(preset: &str, mut table: Table) -> Result<RunConfig> {
     for key in table.keys() {
-        if !matches!(key.as_str(), "run" | "env" | "algorithm" | "evaluation") {
+        if !matches!(
+            key.as_str(),
+            "run" | "env" | "algorithm" | "evaluation" | "simulator"
+        ) {
             return Err(bad_input(format!(
-                "unknown table `{key}` (a configuration has run, env, algorithm, evaluation)"
+                "unknown table `{key}` (a configuration has run, env, algorithm, evaluation, \
+                 simulator)"
             )));
         }
     }
@@ -341,6 +356,10 @@ fn from_table(preset: &str, mut table: Table) -> Result<RunConfig> {
     let env_table = take("env");
     let algorithm_table = take("algorithm");
     let evaluation: EvaluationSettings = typed("evaluation", take("evaluation"))?;
+    let simulator: StepCost = typed("simulator", take("simulator"))?;
+    simulator
+        .validate()
+        .map_err(|err| bad_input(err.to_string()))?;
 
     let mut env = read_registered("env", &run.env, env_table, |name, table| {
         EnvConfig::from_table(name, table)
@@ -364,6 +383,7 @@ fn from_table(preset: &str, mut table: Table) -> Result<RunConfig> {
         env,
         algorithm,
         evaluation,
+        simulator,
     };
     validate(&config)?;
     Ok(config)
@@ -434,7 +454,7 @@ fn validate(config: &RunConfig) -> Result<()> {
         .algorithm
         .validate()
         .map_err(|err| bad_input(err.to_string()))?;
-    Ok(())
+    crate::bounds::check(config)
 }
 
 #[cfg(test)]
@@ -536,5 +556,57 @@ mod tests {
     fn unknown_presets_are_bad_input() {
         let err = preset_text("no-such-preset").expect_err("unknown");
         assert!(err.chain().any(|cause| cause.is::<crate::exit::BadInput>()));
+    }
+
+    /// Every preset, mutated (`crate::fuzz_text`), as a `--config` file and as `--set`
+    /// values: resolved, or refused with one line that blames the input. Never a panic.
+    #[test]
+    fn mutated_presets_and_set_values_resolve_or_are_refused_in_one_line() {
+        use crate::fuzz_text::{assert_refused_in_one_line, mutations, HOSTILE_TOKENS};
+        let dir = tempfile::tempdir().expect("temp dir");
+        let (mut resolved, mut refused) = (0, 0);
+        for (index, (name, text)) in PRESETS.iter().enumerate() {
+            for (case, bytes) in mutations(text, 150, index as u64).into_iter().enumerate() {
+                let file = dir.path().join(format!("{name}-{case}.toml"));
+                fs::write(&file, &bytes).expect("write");
+                let overrides = Overrides {
+                    config_file: Some(file.clone()),
+                    ..Overrides::default()
+                };
+                match resolve(name, &overrides) {
+                    Ok(_) => resolved += 1,
+                    Err(err) => {
+                        refused += 1;
+                        assert_refused_in_one_line(&err, &bytes);
+                    }
+                }
+            }
+            // Every key of the preset, set to every hostile token.
+            let keys: Vec<String> = table(text)
+                .iter()
+                .filter_map(|(section, value)| Some((section, value.as_table()?)))
+                .flat_map(|(section, keys)| keys.keys().map(move |key| format!("{section}.{key}")))
+                .collect();
+            for key in &keys {
+                for token in HOSTILE_TOKENS {
+                    let overrides = Overrides {
+                        set: vec![format!("{key}={token}")],
+                        ..Overrides::default()
+                    };
+                    match resolve(name, &overrides) {
+                        Ok(_) => resolved += 1,
+                        Err(err) => {
+                            refused += 1;
+                            assert_refused_in_one_line(
+                                &err,
+                                format!("--set {key}={token}").as_bytes(),
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        eprintln!("config: {resolved} resolved, {refused} refused");
+        assert!(refused > 0 && resolved > 0);
     }
 }

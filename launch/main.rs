@@ -4,10 +4,13 @@
 //! Every subcommand lives in its own file under `commands/`; this file only parses the
 //! command line and maps errors to exit codes (0 success, 2 bad input, 1 other failure).
 
+mod bounds;
 mod commands;
 mod config;
 mod exit;
 mod faults;
+#[cfg(test)]
+mod fuzz_text;
 mod output;
 mod plot;
 mod progress;
@@ -65,6 +68,8 @@ enum Command {
     Report(commands::report::ReportArgs),
     /// Learning curves of runs, grouped by preset and configuration, bands over seeds.
     Plot(commands::plot::PlotArgs),
+    /// Episodes per second against the worker count, beside the model (docs/scaling.md).
+    Scaling(commands::scaling::ScalingArgs),
 }
 
 fn main() {
@@ -88,6 +93,7 @@ fn main() {
         Command::Sweep(args) => commands::sweep::run(args),
         Command::Report(args) => commands::report::run(args),
         Command::Plot(args) => commands::plot::run(args),
+        Command::Scaling(args) => commands::scaling::run(args),
     };
     exit::exit_with(result)
 }

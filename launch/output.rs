@@ -22,6 +22,16 @@ const METRICS_HEADER: &str =
 /// The learner's checkpoint inside a run's directory.
 pub const CHECKPOINT_FILE: &str = "checkpoint.bin";
 
+/// Every file a run writes into its directory (`run_id`: the services' runs).
+pub const RUN_FILES: &[&str] = &[
+    "config.toml",
+    "metrics.csv",
+    "summary.json",
+    "parameters.json",
+    CHECKPOINT_FILE,
+    crate::supervisor::run::RUN_ID_FILE,
+];
+
 /// The files of one run, written as the run goes.
 pub struct RunOutput {
     dir: PathBuf,
@@ -94,6 +104,9 @@ pub struct Summary {
     /// published, forwarded and received episode counts (`gprl_bridge::status`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub hosts: Option<serde_json::Value>,
+    /// CPU seconds of every process of a multi-process run (absent in process).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub processes: Option<crate::supervisor::cpu::Processes>,
     #[serde(skip)]
     solved_criterion: Option<SolvedCriterion>,
 }
@@ -140,6 +153,7 @@ impl Summary {
             duplicate_episodes: 0,
             solved_at_episode: None,
             hosts: None,
+            processes: None,
             solved_criterion: config.env.solved_criterion(),
         }
     }

@@ -12,8 +12,8 @@ use gprl_rl::algorithm::Algorithm;
 use gprl_rl::algorithms::AlgorithmVisitor;
 use gprl_rl::driver::UpdateStats;
 use gprl_rl::evaluation::Evaluator;
-use gprl_rl::Environment;
-use gprl_wire::checkpoint::{self, LearnerCheckpoint};
+use gprl_rl::{Environment, Shapes};
+use gprl_wire::checkpoint;
 
 use crate::faults;
 use crate::output::CHECKPOINT_FILE;
@@ -38,6 +38,7 @@ pub struct LearnerArgs {
 pub fn run(args: LearnerArgs) -> Result<()> {
     faults::crash_if_switched_on("learner");
     let config = args.service.resolved_config()?;
+    let probe = config.make_env()?;
     let options = LearnerOptions {
         run: args.service.run()?,
         workers: config.run.workers,
@@ -50,8 +51,11 @@ pub fn run(args: LearnerArgs) -> Result<()> {
             path: args.out.join(CHECKPOINT_FILE),
             preset: args.preset.clone().unwrap_or_else(|| config.preset.clone()),
         },
+        shapes: Shapes {
+            state_dim: probe.state_dim(),
+            action_dim: probe.action_space().dim(),
+        },
     };
-    let probe = config.make_env()?;
     config.algorithm.visit(Learn {
         probe,
         evaluator: config.evaluator()?,
@@ -84,7 +88,7 @@ impl AlgorithmVisitor for Learn {
         } = self;
         let fresh = A::build(algorithm, probe.as_ref()).context("build the learner")?;
         let mut learner = if resume {
-            let restored: LearnerCheckpoint<A> = checkpoint::load(&options.checkpoints.path)?;
+            let restored = checkpoint::load_learner(&options.checkpoints.path, &fresh)?;
             options.resumed = Some(ResumedFrom {
                 stats: restored.stats,
                 wall_s: restored.wall_s,

@@ -15,8 +15,8 @@
 //!   stopped), which reproduces the uninterrupted run.
 //!
 //! A service that dies three times within ten seconds stops the run. On
-//! SIGINT or SIGTERM the launcher stops every child, cleans what they left, and fails with
-//! a clear message. No file of the run remains in `/dev/shm` or `/tmp/iceoryx2` either way.
+//! SIGINT, SIGTERM or SIGHUP the launcher stops every child (the learner checkpoints as it
+//! stops), cleans what they left, and fails with a message that says how to resume. No file of the run remains in `/dev/shm` or `/tmp/iceoryx2` either way.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -28,9 +28,10 @@ use gprl_rl::driver::UpdateStats;
 use gprl_rl::Environment;
 use gprl_wire::checkpoint::CheckpointCounters;
 use gprl_wire::codec::snapshot_capacity;
-use gprl_wire::messages::ReportKind;
-use gprl_wire::{run as wire_run, Limits, RunId, RunServices, ServiceNames};
+use gprl_wire::messages::{ReportHeader, ReportKind, WorkerReport};
+use gprl_wire::{run as wire_run, Limits, Receiver, RunId, RunServices, ServiceNames};
 
+use super::cpu::Processes;
 use super::fleet::{Fleet, Replaced, Role, GRACE};
 use super::remote::RemoteHosts;
 use super::tally::{LearnerCounts, Tally};
@@ -175,7 +176,16 @@ fn supervise(
         record_updates(&mut tally, &mut output, &progress, &mut stats)?;
         if wire_run::stop_requested(&node) {
             progress.finish();
-            bail!("interrupted: stopped every service of the run");
+            let signal = if wire_run::hangup_seen() {
+                "SIGHUP"
+            } else {
+                "SIGINT or SIGTERM"
+            };
+            bail!(
+                "interrupted ({signal}): stopped every service of the run; \
+                 `gprl run --resume {}` continues it from its latest checkpoint",
+                out.display()
+            );
         }
     }
     progress.finish();
@@ -185,14 +195,10 @@ fn supervise(
     // take its closing report with it. Every worker says hello as it starts; hear each
     // one before stopping them (docs/design.md §7.4). One not heard by the deadline has
     // not reached its handshake, so has published nothing.
-    let deadline = Instant::now() + GRACE;
-    loop {
-        tally.take_worker_reports(&worker_reports)?;
-        if tally.workers_heard() == config.run.workers as usize || Instant::now() > deadline {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    let workers = config.run.workers as usize;
+    hear_workers_until(&mut tally, &worker_reports, |t| {
+        t.workers_heard() == workers
+    })?;
     // Workers first: once they are gone, everything they published is in the learner's
     // buffer, and the learner's closing count can be checked against theirs.
     let mut unclean = fleet
@@ -206,20 +212,16 @@ fn supervise(
     // Then the joined hosts: the bridge stops them and forwards what they still send.
     unclean.extend(fleet.stop_bridge());
     // Each worker's last report says it is closing; wait briefly for stragglers.
-    let deadline = Instant::now() + GRACE;
-    loop {
-        tally.take_worker_reports(&worker_reports)?;
-        if tally.workers_closed() == config.run.workers as usize || Instant::now() > deadline {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    hear_workers_until(&mut tally, &worker_reports, |t| {
+        t.workers_closed() == workers
+    })?;
     unclean.extend(fleet.children.stop_where(|role| *role == Role::Learner));
     tally.take_learner_reports(&learner_reports)?;
     if !unclean.is_empty() {
         bail!("services did not stop cleanly: {}", unclean.join(", "));
     }
     let restarts = fleet.restarts;
+    let reaped_cpu = fleet.children.reaped_cpu().to_vec();
     drop(fleet);
     drop(services);
 
@@ -247,12 +249,30 @@ fn supervise(
     summary.worker_restarts = restarts.worker;
     summary.simulator_restarts = restarts.simulator;
     summary.learner_restarts = restarts.learner;
+    summary.processes = Some(Processes::new(reaped_cpu, last.episodes));
     if joined {
         summary.hosts = Some(super::remote::hosts_of(out)?);
     }
     let parameters = read_parameters(out)?;
     output.finish(&summary, &parameters)?;
     Ok(summary)
+}
+
+/// Take the workers' reports until `done` says the tally has what it waits for, or for at
+/// most GRACE.
+fn hear_workers_until(
+    tally: &mut Tally,
+    reports: &Receiver<WorkerReport, ReportHeader>,
+    done: impl Fn(&Tally) -> bool,
+) -> Result<()> {
+    let deadline = Instant::now() + GRACE;
+    loop {
+        tally.take_worker_reports(reports)?;
+        if done(tally) || Instant::now() > deadline {
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
 }
 
 /// Write the learner's update reports that arrived into `metrics.csv` and the progress bar.

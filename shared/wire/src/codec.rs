@@ -4,10 +4,11 @@
 //! sample whose lengths disagree or that holds a non-finite number is refused with a
 //! [`RefusedEpisode`] that says why, never turned into an [`Episode`].
 
-use gprl_rl::{Episode, Learner};
+use gprl_rl::{Episode, Learner, Shapes};
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
+use crate::decode;
 use crate::layout::EpisodeLayout;
 use crate::messages::{EpisodeHeader, EPISODE_FORMAT};
 use crate::ports::Header;
@@ -30,6 +31,16 @@ pub enum RefusedEpisode {
     Return { header: f64, sum: f64 },
     #[error("an empty episode (no action taken)")]
     Empty,
+    #[error(
+        "its states have {state_dim} components and its actions {action_dim}, this run's \
+         have {expected_state_dim} and {expected_action_dim}"
+    )]
+    Shapes {
+        state_dim: u32,
+        action_dim: u32,
+        expected_state_dim: usize,
+        expected_action_dim: usize,
+    },
 }
 
 /// The header of `episode` as it goes on the wire.
@@ -127,6 +138,26 @@ pub fn read_episode(header: &EpisodeHeader, values: &[f64]) -> Result<Episode, R
     Ok(episode)
 }
 
+/// [`read_episode`] for a run whose environment has `shapes`: an episode of other
+/// dimensions is refused here, before a learner sees it.
+pub fn read_episode_for(
+    header: &EpisodeHeader,
+    values: &[f64],
+    shapes: Shapes,
+) -> Result<Episode, RefusedEpisode> {
+    if header.state_dim as usize != shapes.state_dim
+        || header.action_dim as usize != shapes.action_dim
+    {
+        return Err(RefusedEpisode::Shapes {
+            state_dim: header.state_dim,
+            action_dim: header.action_dim,
+            expected_state_dim: shapes.state_dim,
+            expected_action_dim: shapes.action_dim,
+        });
+    }
+    read_episode(header, values)
+}
+
 /// The bincode encoding of a snapshot (what the learner publishes).
 pub fn encode_snapshot<S: Serialize>(snapshot: &S) -> Result<Vec<u8>, WireError> {
     bincode::serde::encode_to_vec(snapshot, bincode::config::standard())
@@ -144,16 +175,16 @@ pub fn snapshot_capacity<L: Learner>(learner: &L) -> Result<usize, WireError> {
     Ok(now + 8 * learner.snapshot_growth() + LENGTHS_SLACK)
 }
 
-/// A snapshot decoded from the bytes of a sample.
+/// A snapshot decoded from the bytes of a sample (bounded: [`crate::decode`]).
 pub fn decode_snapshot<S: DeserializeOwned>(bytes: &[u8]) -> Result<S, WireError> {
-    let (snapshot, used) = bincode::serde::decode_from_slice(bytes, bincode::config::standard())
-        .map_err(|e| WireError::Snapshot(e.to_string()))?;
-    if used != bytes.len() {
-        return Err(WireError::Snapshot(format!(
-            "{} trailing bytes",
-            bytes.len() - used
-        )));
-    }
+    decode::decode_exact(bytes).map_err(WireError::Snapshot)
+}
+
+/// `L`'s policy snapshot from the bytes of a sample, decoded and checked for an
+/// environment of `shapes` ([`Learner::check_snapshot`]): an actor built from it is safe.
+pub fn decode_policy<L: Learner>(bytes: &[u8], shapes: Shapes) -> Result<L::Snapshot, WireError> {
+    let snapshot = decode_snapshot(bytes)?;
+    L::check_snapshot(&snapshot, shapes).map_err(|err| WireError::Snapshot(err.to_string()))?;
     Ok(snapshot)
 }
 

@@ -25,7 +25,8 @@
 //! actions and 0 otherwise (independent actions). The zero prior mean is optimistic
 //! against −1 step rewards, which is what explores; ε-greedy (the paper's, with a decay per
 //! episode), optimistic UCB and Thompson sampling on the GP's predictive variance are the
-//! alternatives.
+//! alternatives. `prior_mean` moves the prior: an unvisited pair is then worth that much,
+//! which tempers the optimism where the values are near 0 (next to the goal).
 //!
 //! Split: during an episode the actor applies the online updates (the pair t − m once
 //! step t is seen, the rest at the end) to its own copy of the GP and acts on it; when the
@@ -37,7 +38,11 @@ use rand::{Rng, RngCore};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::algorithm::{check_batch, ActMode, Actor, Algorithm, Batching, LearnError, Learner};
+use crate::algorithm::{
+    check_batch, ActMode, Actor, Algorithm, Batching, InvalidState, LearnError, Learner, Shapes,
+};
+use crate::discrete::MAX_ACTIONS;
+use crate::driver::UpdateStats;
 use crate::config::{check_above_up_to, check_positive, check_range, ConfigError};
 use crate::discrete::{action_index, argmax};
 use crate::env::{ActionSpace, Environment, StepOutcome};
@@ -115,6 +120,9 @@ pub struct Config {
     pub signal_var: f64,
     /// Observation noise variance σ0².
     pub noise_var: f64,
+    /// The prior mean of Q: the GP models Q − `prior_mean`, so an unvisited pair is
+    /// worth this much (0: optimistic against −1 step rewards).
+    pub prior_mean: f64,
     /// Most basis vectors the GP keeps (KL-optimal deletion beyond).
     pub budget: usize,
     /// A point joins the basis only if its residual variance exceeds this fraction of its
@@ -150,6 +158,7 @@ impl Default for Config {
             lengthscales: vec![0.07],
             signal_var: 1.0,
             noise_var: 1.0,
+            prior_mean: 0.0,
             budget: 300,
             novelty_tol: 1e-2,
             exploration: Exploration::EpsilonGreedy,
@@ -195,6 +204,7 @@ impl Config {
         }
         check_positive("algorithm.signal_var", self.signal_var)?;
         check_positive("algorithm.noise_var", self.noise_var)?;
+        check_range("algorithm.prior_mean", self.prior_mean, -1e9, 1e9)?;
         if self.budget == 0 {
             return Err(ConfigError::new(
                 "algorithm.budget",
@@ -236,6 +246,28 @@ pub struct QModel {
 }
 
 impl QModel {
+    /// The invariants of a model that came from outside, for states of `state_dim`
+    /// components.
+    fn check(&self, state_dim: usize) -> Result<(), InvalidState> {
+        self.config.validate()?;
+        InvalidState::same("the state bounds' dimension", self.bounds.len(), state_dim)?;
+        InvalidState::same("the GP's input dimension", self.gp.dim(), state_dim + 1)?;
+        InvalidState::unless((2..=MAX_ACTIONS).contains(&self.actions), || {
+            format!("{} actions (a Discrete space has 2 to {MAX_ACTIONS})", self.actions)
+        })?;
+        let sparsity = Sparsity::Budget {
+            max_basis: self.config.budget,
+            novelty_tol: self.config.novelty_tol,
+        };
+        InvalidState::same("the GP's sparsity", self.gp.sparsity(), sparsity)?;
+        InvalidState::unless((0.0..=1.0).contains(&self.epsilon), || {
+            format!("epsilon {} is outside [0, 1]", self.epsilon)
+        })?;
+        self.gp
+            .check_state()
+            .map_err(|err| InvalidState(format!("the GP: {err}")))
+    }
+
     fn new(config: &Config, env: &dyn Environment) -> Result<Self, ConfigError> {
         config.validate()?;
         let actions = match env.action_space() {
@@ -319,8 +351,13 @@ impl QModel {
     /// Q_pred(state, a) for every action.
     fn values(&self, state: &[f64]) -> Vec<f64> {
         (0..self.actions)
-            .map(|a| self.gp.predict_mean(&self.input(state, a)))
+            .map(|a| self.q(&self.input(state, a)))
             .collect()
+    }
+
+    /// Q_pred at the GP input `x`: the prior mean plus the GP's.
+    fn q(&self, x: &[f64]) -> f64 {
+        self.config.prior_mean + self.gp.predict_mean(x)
     }
 
     fn max_value(&self, state: &[f64]) -> f64 {
@@ -331,7 +368,7 @@ impl QModel {
 
     /// The label of eq. 6/7 for the pair at `x` with m-step return `q_m`.
     fn label(&self, x: &[f64], q_m: f64) -> f64 {
-        let q_pred = self.gp.predict_mean(x);
+        let q_pred = self.q(x);
         q_pred + self.config.learning_rate * (q_m - q_pred)
     }
 
@@ -353,7 +390,8 @@ impl QModel {
         let x = self.input(steps.state(t), action_index(steps.actions[t], self.actions));
         let y = self.label(&x, q_m);
         // Forgetting C ← λC rides along in the update's own passes over C.
-        self.gp.update_forgetting(&x, y, self.config.forgetting)
+        self.gp
+            .update_forgetting(&x, y - self.config.prior_mean, self.config.forgetting)
     }
 
     /// The online updates due once the last step of `steps` has been seen: the pair whose
@@ -392,7 +430,7 @@ impl QModel {
                 let scores: Vec<f64> = (0..self.actions)
                     .map(|a| {
                         let p = self.gp.predict(&self.input(state, a));
-                        p.mean + self.config.ucb_bonus * p.var.sqrt()
+                        self.config.prior_mean + p.mean + self.config.ucb_bonus * p.var.sqrt()
                     })
                     .collect();
                 argmax(&scores)
@@ -402,7 +440,9 @@ impl QModel {
                     .map(|a| {
                         let p = self.gp.predict(&self.input(state, a));
                         let z: f64 = StandardNormal.sample(rng);
-                        p.mean + self.config.thompson_scale * p.var.sqrt() * z
+                        self.config.prior_mean
+                            + p.mean
+                            + self.config.thompson_scale * p.var.sqrt() * z
                     })
                     .collect();
                 argmax(&draws)
@@ -463,7 +503,13 @@ impl GpQ {
         })
     }
 
-    fn learn_episode(&mut self, episode: &Episode) -> Result<(), GpError> {
+    /// Learn one episode. `adopted` is the GP its actor ended with, when the actor started
+    /// from exactly this learner's GP: it already holds the episode's online updates.
+    fn learn_episode(
+        &mut self,
+        episode: &Episode,
+        adopted: Option<OnlineGp<StateAction<SquaredExp>>>,
+    ) -> Result<(), GpError> {
         let rewards = self
             .model
             .config
@@ -471,7 +517,9 @@ impl GpQ {
             .rewards(&episode.rewards, episode.terminated);
         let steps = Steps::with_rewards(episode, &rewards);
         let h = episode.len();
-        if self.model.config.online_updates {
+        if let Some(gp) = adopted {
+            self.model.gp = gp;
+        } else if self.model.config.online_updates {
             // Exactly the actor's sequence of online updates.
             for seen in 1..=h {
                 let ended = (seen == h).then_some(episode.terminated);
@@ -483,6 +531,38 @@ impl GpQ {
         }
         self.model.epsilon *= self.model.config.epsilon_decay;
         Ok(())
+    }
+}
+
+impl GpQ {
+    /// Learn `episodes` in order; `learned` is what the first one's actor learned
+    /// ([`Learner::learn_adopting`]).
+    fn learn_batch(
+        &mut self,
+        episodes: &[Episode],
+        learned: Option<QModel>,
+    ) -> Result<(), LearnError> {
+        check_batch(episodes, Some(self.model.bounds.len()))?;
+        let mut adopted = learned
+            .filter(|model| episodes.first().is_some_and(|first| self.can_adopt(model, first)))
+            .map(|model| model.gp);
+        for episode in episodes {
+            self.learn_episode(episode, adopted.take())
+                .map_err(|e| LearnError::Model(Box::new(e)))?;
+        }
+        Ok(())
+    }
+
+    /// Whether `model` is this learner's model with exactly `episode`'s online updates
+    /// applied: same configuration and scaling, and one GP update per step more. The
+    /// caller vouches that the actor started from this learner's snapshot; this catches a
+    /// model from elsewhere (another episode, another version), which is then recomputed.
+    fn can_adopt(&self, model: &QModel, episode: &Episode) -> bool {
+        let updates = |m: &QModel| m.gp.stats().updates;
+        self.model.config.online_updates
+            && model.config == self.model.config
+            && model.bounds == self.model.bounds
+            && updates(model) == updates(&self.model) + episode.len() as u64
     }
 }
 
@@ -527,16 +607,38 @@ impl Learner for GpQ {
             mode,
             episode: None,
             failed: false,
+            ended: false,
         }
     }
 
+    fn check_snapshot(snapshot: &QModel, shapes: Shapes) -> Result<(), InvalidState> {
+        InvalidState::same("the action slots (a Discrete index)", shapes.action_dim, 1)?;
+        snapshot.check(shapes.state_dim)
+    }
+
+    fn check_restored(&self, fresh: &Self, _stats: &UpdateStats) -> Result<(), InvalidState> {
+        self.model.check(fresh.model.bounds.len())?;
+        InvalidState::same("the actions", self.model.actions, fresh.model.actions)?;
+        InvalidState::same("the state bounds", &self.model.bounds, &fresh.model.bounds)
+    }
+
     fn learn(&mut self, episodes: &[Episode], _rng: &mut dyn RngCore) -> Result<(), LearnError> {
-        check_batch(episodes, Some(self.model.bounds.len()))?;
-        for episode in episodes {
-            self.learn_episode(episode)
-                .map_err(|e| LearnError::Model(Box::new(e)))?;
-        }
-        Ok(())
+        self.learn_batch(episodes, None)
+    }
+
+    /// The actor's GP, when it holds the online updates of a whole episode.
+    fn into_learned(actor: GpQActor) -> Option<QModel> {
+        let online = actor.mode == ActMode::Explore && actor.model.config.online_updates;
+        (online && !actor.failed && actor.ended).then_some(actor.model)
+    }
+
+    fn learn_adopting(
+        &mut self,
+        episodes: &[Episode],
+        learned: QModel,
+        _rng: &mut dyn RngCore,
+    ) -> Result<(), LearnError> {
+        self.learn_batch(episodes, Some(learned))
     }
 
     fn snapshot_growth(&self) -> usize {
@@ -571,6 +673,8 @@ pub struct GpQActor {
     episode: Option<Episode>,
     /// A local update failed: act on the model as it was (the learner reports the error).
     failed: bool,
+    /// The episode ended: every online update of it is in `model`.
+    ended: bool,
 }
 
 impl Actor for GpQActor {
@@ -596,6 +700,7 @@ impl Actor for GpQActor {
             .model
             .online_updates(&Steps::of(episode), ended)
             .is_err();
+        self.ended = outcome.done();
     }
 }
 
@@ -652,6 +757,29 @@ mod tests {
     }
 
     #[test]
+    fn the_gp_learns_q_relative_to_the_prior_mean() {
+        let config = Config {
+            prior_mean: -50.0,
+            return_steps: 1,
+            forgetting: 1.0,
+            ..Config::default()
+        };
+        let mut model = QModel::new(&config, &env()).unwrap();
+        assert_eq!(model.values(&[-0.5, 0.0]), vec![-50.0; 3], "unvisited pairs");
+        let episode = episode(&[-1.0, -1.0], false);
+        let steps = Steps::of(&episode);
+        let x0 = model.input(steps.state(0), 2);
+        let bootstrap = model.max_value(steps.state(1));
+        model.update_pair(&steps, 0, false).unwrap();
+        // The label −1 + γ·(−50) = −50.5; one observation with k* = σ0² = 1 moves the mean
+        // from the prior half way to it.
+        let y = -1.0 + 0.99 * bootstrap;
+        assert!((model.q(&x0) - (-50.0 + (y + 50.0) / 2.0)).abs() < 1e-12);
+        // Far from the data the prior mean holds.
+        assert!((model.q(&model.input(&[0.5, -0.07], 0)) + 50.0).abs() < 1e-9);
+    }
+
+    #[test]
     fn terminal_pairs_do_not_bootstrap() {
         let config = Config {
             return_steps: 3,
@@ -695,7 +823,7 @@ mod tests {
         }
         assert_eq!(counts, vec![0, 1, 2, 4]);
         let mut learner = GpQ::new(&config, &env()).unwrap();
-        learner.learn_episode(&episode).unwrap();
+        learner.learn_episode(&episode, None).unwrap();
         assert_eq!(learner.model.gp.stats().updates, 8);
         // Episodes shorter than m still fold in every pair at their end.
         let short = self::episode(&[-1.0], false);
@@ -738,6 +866,70 @@ mod tests {
             assert_eq!(local.parameters(), learner.parameters());
             assert!(learner.basis_size() > 0);
         }
+    }
+
+    /// Episode `index` of worker 0 collected by an actor of `snapshot`, and what the actor
+    /// learned.
+    fn collected(snapshot: &QModel, index: u64) -> (Episode, Option<QModel>) {
+        let mut env = MountainCar::new(&mountain_car::Config { max_steps: 150 });
+        let mut actor = GpQ::actor(snapshot, ActMode::Explore);
+        let mut reset = seeding::rng(5, Stream::Reset, 0, index);
+        let mut act = seeding::rng(5, Stream::Act, 0, index);
+        let provenance = Provenance {
+            worker: 0,
+            index,
+            policy_version: 0,
+        };
+        let episode = run_episode(&mut env, &mut actor, &mut reset, &mut act, provenance)
+            .expect("mountain car cannot fail");
+        (episode, GpQ::into_learned(actor))
+    }
+
+    #[test]
+    fn adopting_the_actors_gp_learns_bit_for_bit_what_repeating_learns() {
+        let config = Config {
+            epsilon: 0.3,
+            ..Config::default()
+        };
+        let mut repeating = GpQ::new(&config, &env()).unwrap();
+        let mut adopting = repeating.clone();
+        let mut rng = seeding::rng(5, Stream::Learn, 0, 0);
+        for index in 0..3 {
+            let (episode, learned) = collected(&adopting.snapshot(), index);
+            let learned = learned.expect("a training actor with online updates");
+            assert!(adopting.can_adopt(&learned, &episode), "episode {index}");
+            adopting
+                .learn_adopting(std::slice::from_ref(&episode), learned, &mut rng)
+                .unwrap();
+            repeating.learn(&[episode], &mut rng).unwrap();
+            assert_eq!(adopting.parameters(), repeating.parameters());
+            assert_eq!(adopting.model.epsilon, repeating.model.epsilon);
+        }
+        assert!(adopting.basis_size() > 0);
+    }
+
+    #[test]
+    fn a_gp_from_another_version_is_not_adopted() {
+        let mut learner = GpQ::new(&Config::default(), &env()).unwrap();
+        let old = learner.snapshot();
+        let mut rng = seeding::rng(5, Stream::Learn, 0, 0);
+        let (first, _) = collected(&old, 0);
+        learner.learn(&[first], &mut rng).unwrap();
+        // An actor of the snapshot before that update: its GP lacks the first episode.
+        let (second, stale) = collected(&old, 1);
+        let stale = stale.expect("a training actor with online updates");
+        assert!(!learner.can_adopt(&stale, &second));
+        let mut repeating = learner.clone();
+        learner
+            .learn_adopting(std::slice::from_ref(&second), stale, &mut rng)
+            .unwrap();
+        repeating.learn(&[second], &mut rng).unwrap();
+        assert_eq!(learner.parameters(), repeating.parameters());
+        // A greedy actor learns nothing to adopt.
+        let mut greedy = GpQ::actor(&learner.snapshot(), ActMode::Greedy);
+        let mut action = [0.0];
+        greedy.act(&[-0.5, 0.0], &mut rng, &mut action);
+        assert!(GpQ::into_learned(greedy).is_none());
     }
 
     fn trained(config: &Config, seed: u64, episodes: u64) -> GpQ {
@@ -859,6 +1051,13 @@ mod tests {
                     ..Config::default()
                 },
                 "algorithm.noise_var",
+            ),
+            (
+                Config {
+                    prior_mean: f64::NAN,
+                    ..Config::default()
+                },
+                "algorithm.prior_mean",
             ),
             (
                 Config {
