@@ -38,7 +38,7 @@ enum Command {
     Join(commands::join::JoinArgs),
     /// List the presets.
     Presets,
-    /// Benchmarks (`gprl bench ipc`).
+    /// Benchmarks (`gprl bench ipc`, `gprl bench bridge`).
     Bench(commands::bench::BenchArgs),
     /// The simulator service of one worker (started by `gprl run`).
     #[command(hide = true)]

@@ -158,8 +158,9 @@ fn run_across_hosts_after(
     summary(&out)
 }
 
-/// Every joined host's episodes arrived, once: published = forwarded = received.
-fn assert_every_episode_crossed(summary: &Value, workers: &[&[u64]]) {
+/// Every joined host's episodes arrived, once: published = forwarded = received; and the
+/// learner host's own workers, if it has any, added theirs.
+fn assert_every_episode_crossed(summary: &Value, workers: &[&[u64]], local_workers: bool) {
     let hosts = summary["hosts"].as_array().expect("a hosts list");
     assert_eq!(hosts.len(), workers.len(), "{summary}");
     let mut crossed = 0;
@@ -186,10 +187,14 @@ fn assert_every_episode_crossed(summary: &Value, workers: &[&[u64]]) {
         count(summary, "episodes_received"),
         "{summary}"
     );
-    assert!(
-        crossed < count(summary, "episodes_received"),
-        "the local worker took part"
-    );
+    if local_workers {
+        assert!(
+            crossed < count(summary, "episodes_received"),
+            "the local worker took part"
+        );
+    } else {
+        assert_eq!(crossed, count(summary, "episodes_received"), "{summary}");
+    }
 }
 
 #[test]
@@ -210,7 +215,7 @@ fn one_local_and_two_joined_workers_learn_mountain_car() {
         ],
         &[&["--workers", "2"]],
     );
-    assert_every_episode_crossed(&summary, &[&[1, 2]]);
+    assert_every_episode_crossed(&summary, &[&[1, 2]], true);
     assert_eq!(count(&summary, "workers"), 3);
     // The untrained greedy policy never reaches the goal within the evaluation's 200
     // steps; after 40 episodes GP-Q does (docs/mountain-car.md: ~106 steps at 50).
@@ -262,7 +267,7 @@ fn deterministic_across_the_bridge_equals_inprocess_bit_for_bit() {
             &["--workers", "1", "--envs-per-worker", "2"],
         ],
     );
-    assert_every_episode_crossed(&summary, &[&[1], &[2]]);
+    assert_every_episode_crossed(&summary, &[&[1], &[2]], true);
     let bits = |p: Vec<f64>| p.into_iter().map(f64::to_bits).collect::<Vec<_>>();
     let across = bits(parameters(&scratch.path("learner")));
     assert!(across.iter().any(|&b| b != 0), "nothing was learned");
@@ -319,7 +324,7 @@ fn a_host_without_the_credentials_is_refused() {
         },
         &[&["--workers", "1", "--auth", &auth_arg]],
     );
-    assert_every_episode_crossed(&summary, &[&[1]]);
+    assert_every_episode_crossed(&summary, &[&[1]], true);
     assert_eq!(summary["hosts"][0]["host"], Value::from(1), "{summary}");
 }
 
@@ -469,7 +474,8 @@ fn rollout_hosts_stop_and_clean_up_when_the_learner_host_is_killed() {
     let host_run = host.local_run().expect("the host's domain");
     kill_host(&mut learner.child, learner_run);
     let killed = Instant::now();
-    // The learner host's liveliness lapses after the session lease (3 s).
+    // The learner host's TCP connection closes with it: noticed at once, not after the
+    // session lease.
     let (status, stderr) = host.finish(Duration::from_secs(10));
     assert_eq!(status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("the learner host is gone"), "{stderr}");
@@ -484,4 +490,149 @@ fn rollout_hosts_stop_and_clean_up_when_the_learner_host_is_killed() {
         Vec::<libc::pid_t>::new()
     );
     assert!(gprl_wire::run::clean_dead_run(learner_run).expect("clean the dead learner host"));
+}
+
+/// The pid of the bridge of domain `run` (`gprl bridge learner|rollout`, by `side`).
+fn bridge_pid(run: RunId, side: &str) -> Option<libc::pid_t> {
+    processes_of_run(&run.to_string()).into_iter().find(|pid| {
+        let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+        let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
+        args.get(1) == Some(&&b"bridge"[..]) && args.get(2) == Some(&side.as_bytes())
+    })
+}
+
+/// The learner host's count of episodes received from its first joined host.
+fn received_from_first_host(out: &Path) -> u64 {
+    std::fs::read_to_string(out.join("bridge.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+        .and_then(|v| v["hosts"][0]["received"].as_u64())
+        .unwrap_or(0)
+}
+
+#[test]
+fn a_bridge_stopped_for_five_seconds_resumes_and_loses_nothing() {
+    let scratch = Scratch::new("bridge-sigstop");
+    let preset = scratch.preset("car", LONG_CAR);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let out = scratch.path("learner");
+    // No local worker: every episode crosses, and nothing is learned while a bridge stands.
+    let learner = Launch::start(
+        &preset,
+        &out,
+        &[
+            "--listen",
+            &endpoint,
+            "--remote-workers",
+            "1",
+            "--episodes",
+            "600",
+        ],
+    );
+    let learner_run = learner.run_id(Duration::from_secs(30));
+    let host = Joined::start(&endpoint, &scratch.path("host"), &["--workers", "1"]);
+    wait_for_hosts(
+        &out,
+        Duration::from_secs(60),
+        "host 1 forwarding",
+        |hosts| hosts.first().is_some_and(|h| count(h, "received") > 0),
+    );
+    let host_run = host.local_run().expect("the host's domain");
+    // First the rollout host's bridge, then the learner host's (the zenoh router).
+    for (side, run) in [("rollout", host_run), ("learner", learner_run)] {
+        let pid = bridge_pid(run, side).unwrap_or_else(|| panic!("no {side} bridge"));
+        // SAFETY: kill has no memory-safety preconditions; this test's process.
+        unsafe { libc::kill(pid, libc::SIGSTOP) };
+        std::thread::sleep(Duration::from_secs(5));
+        let stood = received_from_first_host(&out);
+        // SAFETY: as above.
+        unsafe { libc::kill(pid, libc::SIGCONT) };
+        wait_for_hosts(
+            &out,
+            Duration::from_secs(30),
+            &format!("episodes crossing again after the {side} bridge's pause"),
+            |hosts| hosts.first().is_some_and(|h| count(h, "received") > stood),
+        );
+    }
+    let (status, host_stderr) = host.finish(Duration::from_secs(300));
+    assert!(status.success(), "the host failed: {status}\n{host_stderr}");
+    let (status, stderr) = learner.finish(Duration::from_secs(60));
+    assert!(
+        status.success(),
+        "the learner host failed: {status}\n{stderr}"
+    );
+    let summary = summary(&out);
+    // The pauses were waited out: the host was never taken for gone and never rejoined.
+    assert_every_episode_crossed(&summary, &[&[0]], false);
+    assert_eq!(leftover_files(host_run), Vec::<PathBuf>::new());
+    assert_eq!(leftover_files(learner_run), Vec::<PathBuf>::new());
+}
+
+/// Start a long run with one local worker and one joined host; once episodes cross, kill
+/// the process `victim` picks (given the learner host's run): the learner host stops with
+/// a reason naming it (exit 1), and the joined host stops and cleans up.
+fn a_death_stops_the_run(name: &str, extra: &[&str], victim: impl FnOnce(RunId) -> libc::pid_t) {
+    let scratch = Scratch::new(name);
+    let preset = scratch.preset("car", LONG_CAR);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let out = scratch.path("learner");
+    let args = [
+        &[
+            "--listen",
+            endpoint.as_str(),
+            "--workers",
+            "1",
+            "--remote-workers",
+            "1",
+            "--episodes",
+            "100000",
+        ][..],
+        extra,
+    ]
+    .concat();
+    let learner = Launch::start(&preset, &out, &args);
+    let learner_run = learner.run_id(Duration::from_secs(30));
+    let host = Joined::start(&endpoint, &scratch.path("host"), &["--workers", "1"]);
+    wait_for_hosts(
+        &out,
+        Duration::from_secs(60),
+        "host 1 forwarding",
+        |hosts| hosts.first().is_some_and(|h| count(h, "received") > 0),
+    );
+    let host_run = host.local_run().expect("the host's domain");
+    kill(victim(learner_run));
+    let (status, stderr) = learner.finish(Duration::from_secs(30));
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("died") && stderr.contains("in a run with joined hosts"),
+        "{stderr}"
+    );
+    // The joined host stops either way: told to by the learner host's stopping bridge,
+    // or seeing it gone.
+    let (_, host_stderr) = host.finish(Duration::from_secs(20));
+    assert!(
+        host_stderr.contains("the run ended") || host_stderr.contains("the learner host is gone"),
+        "{host_stderr}"
+    );
+    for run in [learner_run, host_run] {
+        assert_eq!(leftover_files(run), Vec::<PathBuf>::new(), "files of {run}");
+        assert_eq!(
+            processes_of_run(&run.to_string()),
+            Vec::<libc::pid_t>::new()
+        );
+    }
+}
+
+#[test]
+fn a_dead_learner_host_bridge_stops_the_run_with_its_reason() {
+    a_death_stops_the_run("bridge-bridge-killed", &[], |run| {
+        bridge_pid(run, "learner").expect("the learner host's bridge")
+    });
+}
+
+#[test]
+fn a_death_in_a_deterministic_run_with_joined_hosts_stops_it_with_its_reason() {
+    a_death_stops_the_run("bridge-deterministic-death", &["--deterministic"], |run| {
+        service_pid(run, "worker", 0).expect("the local worker")
+    });
 }

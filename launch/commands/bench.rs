@@ -1,6 +1,7 @@
 //! `gprl bench ipc`: the user's command for the IPC benchmark. The benchmark is its own
 //! program, `gprl-bench` (`launch/bench/`, built beside `gprl`), with its own helper
 //! processes and message types; this command starts it against this `gprl`.
+//! `gprl bench bridge` (a gprl built with the bridge) is in `bridge_bench`.
 
 use std::process::Command;
 
@@ -22,10 +23,48 @@ pub enum BenchWhat {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Episodes across the bridge between hosts against a bare zenoh pair, in one run
+    /// (a gprl built with `--features bridge`; docs/bridge.md).
+    Bridge(BridgeBenchArgs),
+}
+
+#[derive(Args, Debug)]
+#[cfg_attr(not(feature = "bridge"), allow(dead_code))] // read by the bridge's bench only
+pub struct BridgeBenchArgs {
+    /// Episodes per throughput round.
+    #[arg(long, default_value_t = 5000)]
+    pub episodes: usize,
+    /// Steps of each episode (mountain car: 2 state values, 1 action, 1 reward a step).
+    #[arg(long, default_value_t = 200)]
+    pub steps: usize,
+    /// Episodes (and bare messages, and round trips) timed one at a time per round.
+    #[arg(long, default_value_t = 1000)]
+    pub samples: usize,
+    /// Rounds, each of bridge then bare.
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
-    let BenchWhat::Ipc { args } = args.what;
+    match args.what {
+        BenchWhat::Ipc { args } => ipc(&args),
+        BenchWhat::Bridge(args) => bridge(args),
+    }
+}
+
+#[cfg(feature = "bridge")]
+fn bridge(args: BridgeBenchArgs) -> Result<()> {
+    super::bridge_bench::run(&args)
+}
+
+#[cfg(not(feature = "bridge"))]
+fn bridge(_args: BridgeBenchArgs) -> Result<()> {
+    Err(crate::exit::bad_input(
+        "gprl bench bridge needs a gprl built with the bridge: cargo build --release --features bridge",
+    ))
+}
+
+fn ipc(args: &[String]) -> Result<()> {
     let gprl = std::env::current_exe().context("find the gprl executable")?;
     let bench = gprl.with_file_name("gprl-bench");
     if !bench.exists() {
@@ -38,7 +77,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         .arg("ipc")
         .arg("--gprl")
         .arg(&gprl)
-        .args(&args)
+        .args(args)
         .status()
         .with_context(|| format!("run {}", bench.display()))?;
     if !status.success() {

@@ -3,6 +3,8 @@
 pub mod bench;
 #[cfg(feature = "bridge")]
 pub mod bridge;
+#[cfg(feature = "bridge")]
+pub mod bridge_bench;
 pub mod evaluate_pd;
 pub mod gp;
 pub mod join;

@@ -6,8 +6,9 @@
 //!
 //! - the learner host says stop: the workers and simulators stop, then the bridge, which
 //!   forwards what they still sent and sends the host's closing report; exit 0;
-//! - the learner host goes away (its liveliness token lapses after the session lease,
-//!   3 s): everything stops, the host's files are removed, exit 1;
+//! - the learner host goes away (its liveliness token lapses: at once when its
+//!   connection closes, after the session lease of 10 s when it falls silent):
+//!   everything stops, the host's files are removed, exit 1;
 //! - a service of this host dies: the host stops the same way (exit 1). It does not
 //!   replace its own services; joined again, it gets free worker numbers and the latest
 //!   snapshot.
@@ -179,6 +180,12 @@ fn supervise(
     drop(children);
     drop(services);
     if end == RunEnd::Stopped && !unclean.is_empty() {
+        // A bridge blocked on a learner host that went away while this host stopped (it
+        // said stop and then failed) cannot finish forwarding: the reason is the learner
+        // host's going.
+        if watch.learner_gone()? {
+            return Ok(RunEnd::LearnerGone);
+        }
         bail!("services did not stop cleanly: {}", unclean.join(", "));
     }
     Ok(end)

@@ -165,6 +165,12 @@ impl<R: Display> Children<R> {
         Ok(())
     }
 
+    /// The process ids of the running children (`gprl bench bridge` reads their CPU time).
+    #[cfg(feature = "bridge")]
+    pub fn pids(&self) -> Vec<u32> {
+        self.services.iter().map(|s| s.child.id()).collect()
+    }
+
     /// Reap the children that exited since the last look; they are no longer children.
     pub fn reap(&mut self) -> Result<Vec<Exit<R>>> {
         let mut exits = Vec::new();

@@ -19,20 +19,35 @@ const SNAPSHOT_TAG: u32 = 0x534e_4150; // "SNAP"
 
 /// An episode's header fields and values, as one network message.
 pub fn encode_episode(header: &EpisodeHeader, values: &[f64]) -> Vec<u8> {
+    // Every field by name, with no `..`: a field added to the header fails to compile
+    // here (and in `decode_episode`) until it crosses too, with NETWORK_FORMAT bumped.
+    let EpisodeHeader {
+        format,
+        run_id,
+        worker,
+        state_dim,
+        action_dim,
+        index,
+        policy_version,
+        len,
+        total_return,
+        env_seed,
+        terminated,
+    } = *header;
     let mut out = Vec::with_capacity(80 + 8 * values.len());
     put_u32(&mut out, EPISODE_TAG);
     put_u32(&mut out, NETWORK_FORMAT);
-    put_u32(&mut out, header.format);
-    put_u64(&mut out, header.run_id);
-    put_u32(&mut out, header.worker);
-    put_u32(&mut out, header.state_dim);
-    put_u32(&mut out, header.action_dim);
-    put_u64(&mut out, header.index);
-    put_u64(&mut out, header.policy_version);
-    put_u64(&mut out, header.len);
-    put_u64(&mut out, header.total_return.to_bits());
-    put_u64(&mut out, header.env_seed);
-    out.push(header.terminated);
+    put_u32(&mut out, format);
+    put_u64(&mut out, run_id);
+    put_u32(&mut out, worker);
+    put_u32(&mut out, state_dim);
+    put_u32(&mut out, action_dim);
+    put_u64(&mut out, index);
+    put_u64(&mut out, policy_version);
+    put_u64(&mut out, len);
+    put_u64(&mut out, total_return.to_bits());
+    put_u64(&mut out, env_seed);
+    out.push(terminated);
     put_u64(&mut out, values.len() as u64);
     for value in values {
         put_u64(&mut out, value.to_bits());

@@ -116,11 +116,13 @@ impl RunWatch {
                 return Ok(Some(RunEnd::Stopped));
             }
         }
-        for sample in network::take(&self.learner, CONTROL_QUEUE)? {
-            if sample.kind() == SampleKind::Delete {
-                return Ok(Some(RunEnd::LearnerGone));
-            }
-        }
-        Ok(None)
+        Ok(self.learner_gone()?.then_some(RunEnd::LearnerGone))
+    }
+
+    /// Whether the learner host's liveliness token went since the last look.
+    pub fn learner_gone(&self) -> Result<bool, BridgeError> {
+        Ok(network::take(&self.learner, CONTROL_QUEUE)?
+            .iter()
+            .any(|sample| sample.kind() == SampleKind::Delete))
     }
 }

@@ -25,7 +25,7 @@ use crate::BridgeError;
 pub const CLOSING_WAIT: Duration = Duration::from_secs(10);
 /// How often the status file is rewritten while something changes.
 const SAVE_EVERY: Duration = Duration::from_millis(200);
-/// How long the loop sleeps when nothing happened.
+/// How long the loop waits for an episode when nothing happened.
 const IDLE: Duration = Duration::from_millis(1);
 
 /// What the learner host's bridge is given.
@@ -119,6 +119,8 @@ impl LearnerBridge {
         let mut last_stop_sent: Option<Instant> = None;
         let mut last_save = Instant::now();
         let mut changed = true;
+        // An episode that arrived while the loop waited for one.
+        let mut woken_by = None;
         let report_header = ReportHeader { run_id: self.run.0 };
 
         loop {
@@ -173,8 +175,12 @@ impl LearnerBridge {
             }
 
             // Episodes from the rollout hosts, checked, then to the learner.
-            for sample in network::take(&episodes_in, EPISODE_QUEUE.saturating_sub(pending.len()))?
-            {
+            let room = EPISODE_QUEUE.saturating_sub(pending.len());
+            let arrived = woken_by
+                .take()
+                .into_iter()
+                .chain(network::take(&episodes_in, room)?);
+            for sample in arrived {
                 busy = true;
                 let key = sample.key_expr().as_str().to_owned();
                 let Some(host_id) = keys::host_of(&key) else {
@@ -325,7 +331,11 @@ impl LearnerBridge {
                 changed = false;
             }
             if !busy {
-                std::thread::sleep(IDLE);
+                // Idle: wait for the next episode (the latency of every episode), or for
+                // IDLE (then the other inputs are looked at again).
+                woken_by = episodes_in
+                    .recv_timeout(IDLE)
+                    .map_err(|e| BridgeError::network("receive", e))?;
             }
         }
     }

@@ -7,8 +7,9 @@
 //! - [`status`]: the per-host counts a learner-host bridge writes for the launcher;
 //! - with the `zenoh` feature: `network` (the session: only the given address, blocking
 //!   congestion control, queues of stated capacity, user/password authentication),
-//!   `learner_side` and `rollout_side` (the two bridges' loops) and `joining` (what a
-//!   joining host's launcher asks and watches).
+//!   `learner_side` and `rollout_side` (the two bridges' loops), `joining` (what a
+//!   joining host's launcher asks and watches) and `bare` (zenoh alone, the yardstick of
+//!   `gprl bench bridge`).
 //!
 //! zenoh takes minutes to build, so without the `zenoh` feature this crate holds only
 //! the parts that need no network, and `cargo test --workspace` does not build zenoh.
@@ -18,6 +19,8 @@ mod error;
 pub mod keys;
 pub mod status;
 
+#[cfg(feature = "zenoh")]
+pub mod bare;
 #[cfg(feature = "zenoh")]
 pub mod joining;
 #[cfg(feature = "zenoh")]

@@ -33,7 +33,10 @@ pub const CONTROL_QUEUE: usize = 64;
 /// How long a blocked publication waits for room before zenoh gives the link up.
 pub const BLOCK_BEFORE_CLOSE: Duration = Duration::from_secs(60);
 /// How long a silent peer lasts before zenoh declares it gone (its liveliness token goes).
-pub const LEASE: Duration = Duration::from_secs(3);
+/// A peer that dies is noticed at once (the kernel closes its TCP connection); the lease
+/// is for one that falls silent — a lost network, or a process stopped (SIGSTOP), which
+/// must survive a pause of 5 s (`tests/bridge.rs`). zenoh's own default.
+pub const LEASE: Duration = Duration::from_secs(10);
 
 /// A TCP endpoint, `tcp/HOST:PORT`.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -134,12 +137,11 @@ pub fn publisher(session: &Session, key: String) -> Result<Publisher<'static>, B
         .map_err(|e| BridgeError::network("declare a publisher", e))
 }
 
+/// A subscriber with a FIFO queue of stated capacity.
+pub type Inbox = Subscriber<FifoChannelHandler<Sample>>;
+
 /// A subscriber whose queue holds `capacity` samples and makes the network wait beyond.
-pub fn subscriber(
-    session: &Session,
-    key: String,
-    capacity: usize,
-) -> Result<Subscriber<FifoChannelHandler<Sample>>, BridgeError> {
+pub fn subscriber(session: &Session, key: String, capacity: usize) -> Result<Inbox, BridgeError> {
     session
         .declare_subscriber(key)
         .with(zenoh::handlers::FifoChannel::new(capacity))
@@ -156,10 +158,7 @@ pub fn put(publisher: &Publisher<'_>, bytes: Vec<u8>) -> Result<(), BridgeError>
 }
 
 /// The samples waiting on `subscriber`, at most `limit` of them.
-pub fn take(
-    subscriber: &Subscriber<FifoChannelHandler<Sample>>,
-    limit: usize,
-) -> Result<Vec<Sample>, BridgeError> {
+pub fn take(subscriber: &Inbox, limit: usize) -> Result<Vec<Sample>, BridgeError> {
     let mut samples = Vec::new();
     while samples.len() < limit {
         match subscriber.try_recv() {

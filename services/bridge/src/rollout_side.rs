@@ -27,6 +27,7 @@ const REPORT_EVERY: Duration = Duration::from_millis(200);
 const QUIET_BEFORE_CLOSING: Duration = Duration::from_millis(200);
 /// How often the snapshot publisher connects late readers (it has history 1).
 const CONNECT_EVERY: Duration = Duration::from_millis(20);
+/// How long the loop waits for an episode when nothing happened.
 const IDLE: Duration = Duration::from_millis(1);
 
 /// What a rollout host's bridge is given.
@@ -185,7 +186,9 @@ impl RolloutBridge {
                 }
             }
             if !busy {
-                std::thread::sleep(IDLE);
+                // Idle: wait for the workers' next episode, or for IDLE (then the network
+                // is looked at again).
+                episodes_from_workers.wait(Duration::ZERO, IDLE)?;
             }
         }
     }

@@ -1,0 +1,487 @@
+//! `gprl bench bridge`: episodes across the bridge against zenoh alone, in one run
+//! (`docs/bridge.md`, "Numbers").
+//!
+//! Two "hosts" on loopback, each an iceoryx2 domain of its own, as `gprl run --listen`
+//! and `gprl join` make them: this process creates both domains' services, starts the
+//! learner host's bridge and a rollout host's bridge (the real `gprl bridge` processes),
+//! joins the run as a rollout host's launcher does, then publishes mountain-car episodes
+//! of `--steps` steps as the rollout host's worker and receives them as the learner.
+//! Beside it, a bare zenoh pair (a router and a client session with the bridge's
+//! settings) moves messages of the same size. Measured:
+//!
+//! - throughput: `--episodes` episodes as fast as backpressure lets them, episodes/s and
+//!   MB/s, bridge over bare;
+//! - latency: `--samples` episodes one at a time, each from its publication to the
+//!   learner's receipt; zenoh's one-way time and round trip for the same bytes.
+//!
+//! Rounds alternate bridge and bare, so that both see the same machine.
+
+use std::cell::Cell;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use gprl_bridge::bare::BarePair;
+use gprl_bridge::codec::encode_episode;
+use gprl_bridge::joining::Membership;
+use gprl_bridge::network::Endpoint;
+use gprl_wire::layout::EpisodeLayout;
+use gprl_wire::messages::{EpisodeHeader, SnapshotHeader, EPISODE_FORMAT};
+use gprl_wire::{run as wire_run, Channel, Limits, RunId, RunNode, RunServices, ServiceNames};
+
+use super::bench::BridgeBenchArgs;
+use crate::config::{self, Overrides};
+use crate::exit::bad_input;
+use crate::supervisor::remote::{RemoteHosts, BRIDGE_GRACE};
+use crate::supervisor::run::limits_of;
+use crate::supervisor::{cpu, Children, ServiceArgs};
+
+const PRESET: &str = "mc-tabular-q";
+const STATE_DIM: usize = 2;
+const ACTION_DIM: usize = 1;
+
+pub fn run(args: &BridgeBenchArgs) -> Result<()> {
+    if args.episodes == 0 || args.samples == 0 || args.rounds == 0 || args.steps == 0 {
+        return Err(bad_input(
+            "--episodes, --samples, --rounds and --steps: at least 1",
+        ));
+    }
+    let mut config = config::resolve(
+        PRESET,
+        &Overrides {
+            workers: Some(1),
+            ..Overrides::default()
+        },
+    )?;
+    config.run.workers = 1;
+    if config.env.max_steps() < args.steps {
+        return Err(bad_input(format!(
+            "--steps: at most {} ({PRESET}'s step limit)",
+            config.env.max_steps()
+        )));
+    }
+    let layout = EpisodeLayout {
+        state_dim: STATE_DIM,
+        action_dim: ACTION_DIM,
+        len: args.steps,
+    };
+    let values: Vec<f64> = (0..layout.values())
+        .map(|i| (i as f64 * 0.618).sin())
+        .collect();
+    let network_bytes = encode_episode(&EpisodeHeader::default(), &values).len();
+
+    let scratch = Scratch::new()?;
+    let hosts = Hosts::start(&config, &scratch.0)?;
+    eprintln!(
+        "bench bridge: {} steps an episode, {network_bytes} bytes on the network; load {}",
+        args.steps,
+        load()
+    );
+    let mut rounds = Vec::new();
+    for round in 0..args.rounds {
+        let bridged = hosts.measure(&values, args.steps, args.episodes, args.samples)?;
+        let bare = measure_bare(network_bytes, args.episodes, args.samples)?;
+        eprintln!(
+            "round {}: bridge {:.0} episodes/s, bare {:.0} messages/s",
+            round + 1,
+            args.episodes as f64 / bridged.throughput.as_secs_f64(),
+            args.episodes as f64 / bare.throughput.as_secs_f64()
+        );
+        rounds.push((bridged, bare));
+    }
+    hosts.stop()?;
+    print_figures(args, network_bytes, &rounds);
+    print_plan_inputs();
+    println!("load after: {}", load());
+    Ok(())
+}
+
+/// One round's figures of one side.
+struct Figures {
+    throughput: Duration,
+    /// CPU seconds the learner host's bridge spent over the throughput phase (bridge only).
+    ingest_cpu_s: f64,
+    /// Publication to receipt (bridge), put to arrival (bare).
+    one_way: Vec<Duration>,
+    /// zenoh's round trip (bare only).
+    round_trip: Vec<Duration>,
+}
+
+fn measure_bare(bytes: usize, episodes: usize, samples: usize) -> Result<Figures> {
+    let endpoint: Endpoint = format!("tcp/127.0.0.1:{}", free_port()?).parse()?;
+    let pair = BarePair::open(&endpoint)?;
+    Ok(Figures {
+        throughput: pair.throughput(bytes, episodes)?,
+        ingest_cpu_s: 0.0,
+        one_way: pair.one_way(bytes, samples)?,
+        round_trip: pair.round_trips(bytes, samples)?,
+    })
+}
+
+/// The two hosts' domains and bridges.
+struct Hosts {
+    learner_run: RunId,
+    rollout_run: RunId,
+    /// Where the episode indices of the one joined worker start.
+    first_episode: u64,
+    worker: u32,
+    /// The next episode number of the bench's worker (the rounds go on from each other).
+    next_index: Cell<u64>,
+    learner_bridge: Children<String>,
+    rollout_bridge: Children<String>,
+    // Held for their lifetime: the domains' services.
+    _learner_services: RunServices,
+    _rollout_services: RunServices,
+    learner_node: RunNode,
+    rollout_node: RunNode,
+}
+
+impl Hosts {
+    fn start(config: &config::RunConfig, dir: &Path) -> Result<Self> {
+        // Room for two publishers of episodes on the rollout host: the bench's worker
+        // thread (throughput) and its main thread (latency).
+        let limits = Limits {
+            workers: 2,
+            ..limits_of(config)?
+        };
+        let config_path = dir.join("config.toml");
+        std::fs::write(&config_path, config.to_toml()?)
+            .with_context(|| format!("write {}", config_path.display()))?;
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+
+        let learner_run = RunId::fresh();
+        let learner_node = wire_run::node(learner_run, "bench")?;
+        let learner_services =
+            RunServices::create(&learner_node, &ServiceNames::new(learner_run), limits)
+                .context("create the learner host's services")?;
+        let mut learner_bridge = Children::new(learner_run, BRIDGE_GRACE);
+        let remote = RemoteHosts {
+            listen: endpoint.clone(),
+            local_workers: 0,
+            auth: None,
+        };
+        learner_bridge.spawn(
+            "the learner host's bridge".into(),
+            "bridge learner",
+            &service_args(learner_run, &config_path),
+            &remote.bridge_args(config, dir),
+        )?;
+
+        let endpoint: Endpoint = endpoint.parse()?;
+        let patience = Duration::from_secs(30);
+        // A snapshot, as a learner publishes one before the first episodes arrive (the
+        // rollout host's bridge asks for it until it has one).
+        wait_until(patience, "the learner host's bridge to start", || {
+            Ok(learner_services.snapshots.receivers() > 0)
+        })?;
+        let snapshot = vec![7u8; 1024];
+        learner_services
+            .snapshots
+            .sender(snapshot.len())?
+            .send_copy(
+                SnapshotHeader {
+                    run_id: learner_run.0,
+                    version: 1,
+                    len: snapshot.len() as u64,
+                },
+                &snapshot,
+            )?;
+        let membership = Membership::connect(&endpoint, None, patience)?;
+        let welcome = membership.join(&endpoint, 1, patience)?;
+        let (Some(&worker), Some(&first_episode)) =
+            (welcome.workers.first(), welcome.first_episodes.first())
+        else {
+            bail!("the learner host's bridge gave no worker");
+        };
+
+        let rollout_run = RunId::fresh();
+        let rollout_node = wire_run::node(rollout_run, "bench")?;
+        let rollout_services =
+            RunServices::create(&rollout_node, &ServiceNames::new(rollout_run), limits)
+                .context("create the rollout host's services")?;
+        let mut rollout_bridge = Children::new(rollout_run, BRIDGE_GRACE);
+        rollout_bridge.spawn(
+            "the rollout host's bridge".into(),
+            "bridge rollout",
+            &service_args(rollout_run, &config_path),
+            &[
+                "--learner-run".into(),
+                learner_run.to_string(),
+                "--host".into(),
+                welcome.host.to_string(),
+                "--connect".into(),
+                endpoint.to_string(),
+            ],
+        )?;
+        // The rollout bridge subscribes to its host's episodes before anything is sent.
+        wait_until(patience, "the rollout host's bridge to start", || {
+            Ok(rollout_services.episodes.receivers() > 0)
+        })?;
+        Ok(Self {
+            learner_run,
+            rollout_run,
+            first_episode,
+            worker,
+            next_index: Cell::new(0),
+            learner_bridge,
+            rollout_bridge,
+            _learner_services: learner_services,
+            _rollout_services: rollout_services,
+            learner_node,
+            rollout_node,
+        })
+    }
+
+    /// One round across the bridge: `episodes` as fast as they go, then `samples` one at
+    /// a time. The episode numbers go on from round to round (the learner host's bridge
+    /// passes every one; only the learner would refuse a repeat).
+    fn measure(
+        &self,
+        values: &[f64],
+        steps: usize,
+        episodes: usize,
+        samples: usize,
+    ) -> Result<Figures> {
+        let names = ServiceNames::new(self.learner_run);
+        let learner_episodes = Channel::open(&self.learner_node, names.episodes()?)?;
+        let inbox = learner_episodes.receiver()?;
+        let (run_id, worker, first_episode) = (self.rollout_run.0, self.worker, self.first_episode);
+        let header = move |index: u64| EpisodeHeader {
+            format: EPISODE_FORMAT,
+            run_id,
+            worker,
+            state_dim: STATE_DIM as u32,
+            action_dim: ACTION_DIM as u32,
+            index: first_episode + index,
+            len: steps as u64,
+            total_return: -(steps as f64),
+            ..EpisodeHeader::default()
+        };
+        let receive = |limit: Duration| -> Result<u64> {
+            let deadline = Instant::now() + limit;
+            loop {
+                if let Some(arrival) = inbox.receive()? {
+                    let sample = arrival.map_err(|r| anyhow::anyhow!("refused: {}", r.reason))?;
+                    return Ok(sample.header().index);
+                }
+                if Instant::now() > deadline {
+                    bail!("no episode crossed the bridge within {limit:?}");
+                }
+                inbox.wait(Duration::from_micros(50), Duration::from_millis(1))?;
+            }
+        };
+        // Warm up: one episode through, so that every connection stands.
+        let outbox_channel = Channel::open(
+            &self.rollout_node,
+            ServiceNames::new(self.rollout_run).episodes()?,
+        )?;
+        let outbox = outbox_channel.sender(values.len())?;
+        let mut next = self.next_index.get();
+        outbox.send_copy(header(next), values)?;
+        next += 1;
+        receive(Duration::from_secs(30))?;
+
+        let cpu_before = self.learner_bridge_cpu_s();
+        let start = Instant::now();
+        std::thread::scope(|scope| -> Result<()> {
+            let rollout_run = self.rollout_run;
+            let sender = scope.spawn(move || -> Result<()> {
+                // A worker of the rollout host: a node and a sender of its own.
+                let node = wire_run::node(rollout_run, "bench-worker")?;
+                let channel = Channel::open(&node, ServiceNames::new(rollout_run).episodes()?)?;
+                let worker = channel.sender(values.len())?;
+                for i in 0..episodes as u64 {
+                    worker.send_copy(header(next + i), values)?;
+                }
+                Ok(())
+            });
+            for _ in 0..episodes {
+                receive(Duration::from_secs(30))?;
+            }
+            sender
+                .join()
+                .map_err(|_| anyhow::anyhow!("the worker thread panicked"))?
+        })?;
+        let throughput = start.elapsed();
+        let ingest_cpu = self.learner_bridge_cpu_s() - cpu_before;
+        next += episodes as u64;
+
+        let mut one_way = Vec::with_capacity(samples);
+        for i in 0..samples as u64 {
+            let sent = Instant::now();
+            outbox.send_copy(header(next + i), values)?;
+            let index = receive(Duration::from_secs(30))?;
+            if index != self.first_episode + next + i {
+                bail!("episode {index} arrived, {} expected", next + i);
+            }
+            one_way.push(sent.elapsed());
+        }
+        self.next_index.set(next + samples as u64);
+        Ok(Figures {
+            throughput,
+            ingest_cpu_s: ingest_cpu,
+            one_way,
+            round_trip: Vec::new(),
+        })
+    }
+
+    /// The CPU seconds the learner host's bridge has used so far.
+    fn learner_bridge_cpu_s(&self) -> f64 {
+        self.learner_bridge
+            .pids()
+            .into_iter()
+            .filter_map(cpu::of_process)
+            .map(|t| t.total_s())
+            .sum()
+    }
+
+    /// Stop the rollout host's bridge (it sends its closing report), then the learner
+    /// host's, and remove both domains.
+    fn stop(mut self) -> Result<()> {
+        let mut unclean = self.rollout_bridge.stop_where(|_| true);
+        unclean.extend(self.learner_bridge.stop_where(|_| true));
+        let (learner, rollout) = (self.learner_run, self.rollout_run);
+        drop(self);
+        for run in [learner, rollout] {
+            wire_run::clean_dead_nodes(run).and_then(|_| wire_run::release_domain(run))?;
+        }
+        if !unclean.is_empty() {
+            bail!("bridges did not stop cleanly: {}", unclean.join(", "));
+        }
+        Ok(())
+    }
+}
+
+fn wait_until(limit: Duration, what: &str, done: impl Fn() -> Result<bool>) -> Result<()> {
+    let deadline = Instant::now() + limit;
+    while !done()? {
+        if Instant::now() > deadline {
+            bail!("waited {limit:?} for {what}");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    Ok(())
+}
+
+fn service_args(run: RunId, config: &Path) -> ServiceArgs {
+    ServiceArgs {
+        run_id: run.to_string(),
+        config: config.to_owned(),
+        spin_us: 20,
+    }
+}
+
+/// A port nobody listens on now.
+fn free_port() -> Result<u16> {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").context("find a free port")?;
+    Ok(listener.local_addr()?.port())
+}
+
+/// The load averages (`/proc/loadavg`), for the record.
+fn load() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|t| t.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+/// A directory of its own under the system's temporary directory, removed on drop.
+struct Scratch(PathBuf);
+
+impl Scratch {
+    fn new() -> Result<Self> {
+        let dir = std::env::temp_dir().join(format!("gprl-bench-bridge-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).with_context(|| format!("create {}", dir.display()))?;
+        Ok(Self(dir))
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn print_figures(args: &BridgeBenchArgs, bytes: usize, rounds: &[(Figures, Figures)]) {
+    let bridge: Vec<&Figures> = rounds.iter().map(|r| &r.0).collect();
+    let bare: Vec<&Figures> = rounds.iter().map(|r| &r.1).collect();
+    let per_s = |f: &Figures| args.episodes as f64 / f.throughput.as_secs_f64();
+    let mb_per_s = |f: &Figures| per_s(f) * bytes as f64 / 1e6;
+    let cpu_us = |f: &Figures| f.ingest_cpu_s * 1e6 / args.episodes as f64;
+    println!(
+        "\n{} rounds; {} episodes of {} steps a round ({bytes} bytes each on the network), \
+         {} timed one at a time",
+        rounds.len(),
+        args.episodes,
+        args.steps,
+        args.samples
+    );
+    println!("throughput (median of rounds)   episodes/s      MB/s");
+    let (bridge_rate, bare_rate) = (median(&bridge, per_s), median(&bare, per_s));
+    println!(
+        "  bare zenoh pair               {bare_rate:>10.0} {:>9.1}",
+        median(&bare, mb_per_s)
+    );
+    println!(
+        "  across the bridge             {bridge_rate:>10.0} {:>9.1}   {:.0} % of the bare pair",
+        median(&bridge, mb_per_s),
+        100.0 * bridge_rate / bare_rate
+    );
+    println!(
+        "  the learner host's bridge: {:.1} µs of CPU an episode while it moved them \
+         (median of rounds; the clock counts 10 ms ticks)",
+        median(&bridge, cpu_us)
+    );
+    println!("latency, µs (all rounds pooled)   median       p99");
+    for (name, side, round_trip) in [
+        ("bare zenoh, one way", &bare, false),
+        ("bare zenoh, round trip", &bare, true),
+        ("bridge, publish to learner", &bridge, false),
+    ] {
+        let mut all: Vec<Duration> = side
+            .iter()
+            .flat_map(|f| {
+                if round_trip {
+                    &f.round_trip
+                } else {
+                    &f.one_way
+                }
+            })
+            .copied()
+            .collect();
+        all.sort();
+        let at = |q: f64| all[((all.len() - 1) as f64 * q).round() as usize].as_secs_f64() * 1e6;
+        println!("  {name:<28} {:>9.0} {:>9.0}", at(0.5), at(0.99));
+    }
+}
+
+/// The median over rounds of `value`.
+fn median(rounds: &[&Figures], value: impl Fn(&Figures) -> f64) -> f64 {
+    let mut values: Vec<f64> = rounds.iter().map(|f| value(f)).collect();
+    values.sort_by(f64::total_cmp);
+    values[values.len() / 2]
+}
+
+/// What docs/bridge.md's plan for many hosts is computed from, per preset: the bytes on
+/// the network of an episode (per step, and at the step limit) and of the largest
+/// snapshot the learner publishes (`codec::snapshot_capacity`, the size its service is
+/// made for).
+fn print_plan_inputs() {
+    println!("per preset                     bytes/step  episode at the limit  largest snapshot");
+    for (name, _) in config::PRESETS {
+        // The gymnasium presets need a gprl built with Python: not listed then.
+        let Ok(limits) =
+            config::resolve(name, &Overrides::default()).and_then(|config| limits_of(&config))
+        else {
+            continue;
+        };
+        let bytes =
+            |values: usize| encode_episode(&EpisodeHeader::default(), &vec![0.0; values]).len();
+        let per_step = 8 * (limits.state_dim + limits.action_dim + 1);
+        println!(
+            "  {name:<28} {per_step:>10} {:>12} ({:>4} steps) {:>14}",
+            bytes(limits.episode_values()),
+            limits.max_episode_steps,
+            limits.snapshot_bytes
+        );
+    }
+}
