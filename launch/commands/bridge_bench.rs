@@ -77,9 +77,27 @@ pub fn run(args: &BridgeBenchArgs) -> Result<()> {
         args.steps,
         load()
     );
+    let measured = measure_rounds(args, &hosts, &values, network_bytes);
+    // The bridges stop and both domains go, whatever the measurement did.
+    let stopped = hosts.stop();
+    let rounds = measured?;
+    stopped?;
+    print_figures(args, network_bytes, &rounds);
+    print_plan_inputs();
+    println!("load after: {}", load());
+    Ok(())
+}
+
+/// The rounds, each across the bridge and then over the bare pair.
+fn measure_rounds(
+    args: &BridgeBenchArgs,
+    hosts: &Hosts,
+    values: &[f64],
+    network_bytes: usize,
+) -> Result<Vec<(Figures, Figures)>> {
     let mut rounds = Vec::new();
     for round in 0..args.rounds {
-        let bridged = hosts.measure(&values, args.steps, args.episodes, args.samples)?;
+        let bridged = hosts.measure(values, args.steps, args.episodes, args.samples)?;
         let bare = measure_bare(network_bytes, args.episodes, args.samples)?;
         eprintln!(
             "round {}: bridge {:.0} episodes/s, bare {:.0} messages/s",
@@ -89,11 +107,7 @@ pub fn run(args: &BridgeBenchArgs) -> Result<()> {
         );
         rounds.push((bridged, bare));
     }
-    hosts.stop()?;
-    print_figures(args, network_bytes, &rounds);
-    print_plan_inputs();
-    println!("load after: {}", load());
-    Ok(())
+    Ok(rounds)
 }
 
 /// One round's figures of one side.
@@ -295,12 +309,14 @@ impl Hosts {
                 }
                 Ok(())
             });
-            for _ in 0..episodes {
-                receive(Duration::from_secs(30))?;
-            }
-            sender
+            let received =
+                (0..episodes).try_for_each(|_| receive(Duration::from_secs(30)).map(drop));
+            let sent = sender
                 .join()
-                .map_err(|_| anyhow::anyhow!("the worker thread panicked"))?
+                .map_err(|_| anyhow::anyhow!("the worker thread panicked"))?;
+            // The worker's failure explains a receiver that waited in vain.
+            sent.context("the bench's worker")?;
+            received
         })?;
         let throughput = start.elapsed();
         let ingest_cpu = self.learner_bridge_cpu_s() - cpu_before;

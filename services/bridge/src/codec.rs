@@ -321,8 +321,8 @@ mod tests {
         let (header, mut values) = episode();
         values[3] = f64::from_bits(0x3ff0_0000_0000_0001); // one ulp above 1
         let bytes = encode_episode(&header, &values);
-        // The size docs/bridge.md plans with: an 89-byte header, then 8 bytes a value.
-        assert_eq!(bytes.len(), 89 + 8 * values.len());
+        // The size docs/bridge.md plans with: an 81-byte header, then 8 bytes a value.
+        assert_eq!(bytes.len(), 81 + 8 * values.len());
         let (back, back_values) = decode_episode(&bytes).unwrap();
         assert_eq!(back, header);
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
