@@ -14,9 +14,11 @@ the overrides). Each prints one Markdown row per seed set against the issue's ta
 import argparse
 import csv
 import hashlib
+import signal
 import statistics
 import subprocess
 import sys
+import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -25,24 +27,54 @@ BINARY = ROOT / "target" / "release" / "gprl"
 RUNS = ROOT / "runs" / "gym-learning"
 
 
-def run(preset, seed, budget, sets):
-    """Run one training (unless already done) and return its metrics rows."""
+def run_dir(preset, sets):
     tag = preset + ("-" + hashlib.sha1(" ".join(sets).encode()).hexdigest()[:8] if sets else "")
-    out = RUNS / tag / f"seed{seed}"
-    if not (out / "summary.json").exists():
+    return RUNS / tag
+
+
+def run(preset, seed, budget, sets, stop=None):
+    """Run one training (unless already done) and return its metrics rows.
+
+    `stop(row)`, when given, ends the run at the first metrics row it holds true for (the
+    rows so far are kept and `stopped` is written beside them): a screening run that has
+    already failed its target need not finish.
+    """
+    out = run_dir(preset, sets) / f"seed{seed}"
+    if not ((out / "summary.json").exists() or (stop and (out / "stopped").exists())):
         command = [str(BINARY), "run", preset, "--inprocess", "--seed", str(seed),
                    "--out", str(out)] + budget
         for kv in sets:
             command += ["--set", kv]
         print(" ".join(command[1:]), file=sys.stderr, flush=True)
-        subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
-    with open(out / "metrics.csv") as f:
-        return list(csv.DictReader(f))
+        (out / "stopped").unlink(missing_ok=True)
+        child = subprocess.Popen(["nice", "-n", "5"] + command, stdout=subprocess.DEVNULL)
+        while child.poll() is None:
+            time.sleep(1)
+            if stop and any(stop(r) for r in read_rows(out)):
+                child.kill()
+                child.wait()
+                (out / "stopped").write_text("")
+                break
+        if child.returncode not in (0, -signal.SIGKILL):
+            raise SystemExit(f"{' '.join(command)}: exit status {child.returncode}")
+    return read_rows(out)
 
 
-def runs(preset, seeds, budget, sets):
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        return list(pool.map(lambda s: run(preset, s, budget, sets), range(1, seeds + 1)))
+def read_rows(out):
+    """The complete rows of `out/metrics.csv` (none before it exists)."""
+    try:
+        with open(out / "metrics.csv") as f:
+            lines = f.read().splitlines(keepends=True)
+    except FileNotFoundError:
+        return []
+    complete = [line for line in lines if line.endswith("\n")]
+    return list(csv.DictReader(complete))
+
+
+def runs(preset, seeds, budget, sets, jobs=2, stop=None):
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        return list(pool.map(lambda s: run(preset, s, budget, sets, stop),
+                             range(1, seeds + 1)))
 
 
 def evaluations(rows, key="episodes"):
@@ -140,15 +172,36 @@ def pendulum(args):
 
 def mountaincar(args):
     preset, budget = args.preset or "gym-mountaincar-gp-q", ["--episodes", "500"]
-    per_seed = [evaluations(r) for r in runs(preset, args.seeds, budget, args.set)]
-    # Greedy steps = −return on MountainCar (−1 per step, a capped episode counts 200).
-    worst = [max(-r for c, _, r in e if 50 <= c <= 500) for e in per_seed]
-    final = [-at(e, 500)[0] for e in per_seed]
-    print("| worst greedy steps, episodes 50–500: mean (worst seed) | seeds always ≤ 110 "
-          "| greedy steps @500 mean | command |")
-    print("|---|---|---|---|")
-    print(f"| {statistics.fmean(worst):.1f} ({max(worst):.1f}) | "
-          f"{sum(w <= 110 for w in worst)}/{args.seeds} | {statistics.fmean(final):.1f} | "
+    limit = 110
+
+    def over(row):
+        """An evaluation from episode 50 on needing more than `limit` greedy steps."""
+        return (bool(row["eval_mean_steps"]) and int(row["episodes"]) >= 50
+                and float(row["eval_mean_steps"]) > limit)
+
+    stop = over if args.screen else None
+    results = runs(preset, args.seeds, budget, args.set, args.jobs, stop)
+    # (episodes, greedy steps) of every evaluation from 50 to 500 (a capped episode counts
+    # its 200 steps).
+    per_seed = [[(int(r["episodes"]), float(r["eval_mean_steps"])) for r in rows
+                 if r["eval_mean_steps"] and 50 <= int(r["episodes"]) <= 500] for rows in results]
+    complete = [e and e[-1][0] == 500 for e in per_seed]
+    passed = [c and all(s <= limit for _, s in e) for c, e in zip(complete, per_seed)]
+    first_over = [next((c for c, s in e if s > limit), None) for e in per_seed]
+    whole = [e for c, e in zip(complete, per_seed) if c]
+    worst = [max(s for _, s in e) for e in whole]
+    overs = sum(s > limit for e in whole for _, s in e)
+    final = [e[-1][1] for e in whole]
+    failures = ", ".join(f"{seed}: {c}" for seed, c in enumerate(first_over, 1) if c)
+    print(f"| seeds ≤ {limit} at every evaluation, 50–500 | first evaluation > {limit} "
+          "(seed: episode) | worst evaluation per seed: mean (max) | evaluations > "
+          f"{limit} | greedy steps @500 (mean) | command |")
+    print("|---|---|---|---|---|---|")
+    summary = (f"{statistics.fmean(worst):.1f} ({max(worst):.1f})" if len(whole) == len(per_seed)
+               else "(screened: runs stopped at their first failure)")
+    print(f"| {sum(passed)}/{args.seeds} | {failures or '-'} | {summary} | "
+          f"{overs if len(whole) == len(per_seed) else '-'} | "
+          f"{statistics.fmean(final) if len(whole) == len(per_seed) else '-'} | "
           f"`{command_line(preset, budget, args.set)}` |")
     print("per seed worst:", worst, file=sys.stderr)
 
@@ -160,6 +213,10 @@ def main():
     parser.add_argument("--set", action="append", default=[], help="KEY=VALUE override")
     parser.add_argument("--baseline-seeds", type=int,
                         help="pendulum: seeds of REINFORCE E = 20 (default: --seeds)")
+    parser.add_argument("--jobs", type=int, default=2, help="runs at a time")
+    parser.add_argument("--screen", action="store_true",
+                        help="mountaincar: stop each run at its first evaluation over 110 "
+                        "steps from episode 50 (for a quick pass/fail over seeds)")
     parser.add_argument("--preset", help="mountaincar: mc-gp-q (the built-in car, bit-identical "
                         "to MountainCar-v0 with env.max_steps=200) instead of gym-mountaincar-gp-q")
     args = parser.parse_args()
