@@ -138,12 +138,6 @@ pub struct Config {
     pub ucb_bonus: f64,
     /// Thompson sampling draws from N(mean, scale²·var).
     pub thompson_scale: f64,
-    /// The greedy choice (evaluation, and ε-greedy's greedy steps) keeps the previous
-    /// step's action unless another action's value is more than this above it (0: the
-    /// plain argmax). Where the actions' values are nearly tied — on the mountain car they
-    /// differ by less than a step's reward almost everywhere — the argmax otherwise flips
-    /// with the GP's small errors and the car dithers.
-    pub switch_margin: f64,
     /// The rewards as the GP learns them (`[algorithm.reward]`; default: as the
     /// environment pays them).
     pub reward: RewardTransform,
@@ -172,7 +166,6 @@ impl Default for Config {
             epsilon_decay: 0.99,
             ucb_bonus: 1.0,
             thompson_scale: 1.0,
-            switch_margin: 0.0,
             reward: RewardTransform::default(),
         }
     }
@@ -228,7 +221,6 @@ impl Config {
         check_range("algorithm.epsilon_decay", self.epsilon_decay, 0.0, 1.0)?;
         check_range("algorithm.ucb_bonus", self.ucb_bonus, 0.0, 1e6)?;
         check_range("algorithm.thompson_scale", self.thompson_scale, 0.0, 1e6)?;
-        check_range("algorithm.switch_margin", self.switch_margin, 0.0, 1e9)?;
         self.reward.validate("algorithm.reward")?;
         if !(self.online_updates || self.backward_replay) {
             return Err(ConfigError::new(
@@ -422,23 +414,16 @@ impl QModel {
             .try_for_each(|t| self.update_pair(steps, t, terminated))
     }
 
-    /// The action for `state`; `previous` is the action of the episode's previous step.
-    fn choose(
-        &self,
-        state: &[f64],
-        mode: ActMode,
-        previous: Option<usize>,
-        rng: &mut dyn RngCore,
-    ) -> usize {
+    fn choose(&self, state: &[f64], mode: ActMode, rng: &mut dyn RngCore) -> usize {
         if mode == ActMode::Greedy {
-            return self.greedy(&self.values(state), previous);
+            return argmax(&self.values(state));
         }
         match self.config.exploration {
             Exploration::EpsilonGreedy => {
                 if self.epsilon > 0.0 && rng.random::<f64>() < self.epsilon {
                     rng.random_range(0..self.actions)
                 } else {
-                    self.greedy(&self.values(state), previous)
+                    argmax(&self.values(state))
                 }
             }
             Exploration::Ucb => {
@@ -462,22 +447,6 @@ impl QModel {
                     .collect();
                 argmax(&draws)
             }
-        }
-    }
-}
-
-impl QModel {
-    /// The argmax of `values`, or `previous` if it is within `switch_margin` of the best.
-    fn greedy(&self, values: &[f64], previous: Option<usize>) -> usize {
-        let best = argmax(values);
-        match previous {
-            Some(kept)
-                if self.config.switch_margin > 0.0
-                    && values[kept] >= values[best] - self.config.switch_margin =>
-            {
-                kept
-            }
-            _ => best,
         }
     }
 }
@@ -639,7 +608,6 @@ impl Learner for GpQ {
             episode: None,
             failed: false,
             ended: false,
-            previous: None,
         }
     }
 
@@ -707,21 +675,14 @@ pub struct GpQActor {
     failed: bool,
     /// The episode ended: every online update of it is in `model`.
     ended: bool,
-    /// The action of the episode's previous step (for `switch_margin`).
-    previous: Option<usize>,
 }
 
 impl Actor for GpQActor {
     fn act(&mut self, state: &[f64], rng: &mut dyn RngCore, action: &mut [f64]) {
-        let chosen = self.model.choose(state, self.mode, self.previous, rng);
-        self.previous = Some(chosen);
-        action[0] = chosen as f64;
+        action[0] = self.model.choose(state, self.mode, rng) as f64;
     }
 
     fn observe(&mut self, state: &[f64], action: &[f64], outcome: &StepOutcome, next: &[f64]) {
-        if outcome.done() {
-            self.previous = None;
-        }
         if self.mode == ActMode::Greedy || !self.model.config.online_updates || self.failed {
             return;
         }
@@ -816,37 +777,6 @@ mod tests {
         assert!((model.q(&x0) - (-50.0 + (y + 50.0) / 2.0)).abs() < 1e-12);
         // Far from the data the prior mean holds.
         assert!((model.q(&model.input(&[0.5, -0.07], 0)) + 50.0).abs() < 1e-9);
-    }
-
-    #[test]
-    fn the_switch_margin_keeps_the_previous_action_on_near_ties() {
-        let values = [-10.0, -10.3, -12.0];
-        let plain = QModel::new(&Config::default(), &env()).unwrap();
-        assert_eq!(plain.greedy(&values, Some(1)), 0, "0: the plain argmax");
-        let sticky = QModel::new(
-            &Config {
-                switch_margin: 0.5,
-                ..Config::default()
-            },
-            &env(),
-        )
-        .unwrap();
-        assert_eq!(sticky.greedy(&values, Some(1)), 1, "0.3 below the best: kept");
-        assert_eq!(sticky.greedy(&values, Some(2)), 0, "2 below the best: switched");
-        assert_eq!(sticky.greedy(&values, None), 0, "first step: the argmax");
-        // The actor remembers its last action within an episode and forgets it at the end.
-        let mut actor = GpQ::actor(&sticky, ActMode::Greedy);
-        let mut rng = seeding::rng(1, Stream::Act, 0, 0);
-        let mut action = [0.0];
-        actor.act(&[-0.5, 0.0], &mut rng, &mut action);
-        assert_eq!(actor.previous, Some(action[0] as usize));
-        let end = StepOutcome {
-            reward: -1.0,
-            terminated: true,
-            truncated: false,
-        };
-        actor.observe(&[-0.5, 0.0], &action, &end, &[0.5, 0.0]);
-        assert_eq!(actor.previous, None);
     }
 
     #[test]
@@ -1135,13 +1065,6 @@ mod tests {
                     ..Config::default()
                 },
                 "algorithm.lengthscales",
-            ),
-            (
-                Config {
-                    switch_margin: -0.5,
-                    ..Config::default()
-                },
-                "algorithm.switch_margin",
             ),
             (
                 Config {
