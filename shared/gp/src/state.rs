@@ -141,6 +141,9 @@ impl<K: Kernel> OnlineGp<K> {
     /// negative at any basis point (C is a covariance correction, not any symmetric
     /// matrix), and, in budget mode, Q is the inverse of the basis' kernel matrix. A state
     /// this GP wrote itself always passes; one with changed values mostly does not.
+    ///
+    /// It costs O(m³) for m basis vectors (tens of milliseconds at m = 300): a check for
+    /// a state that a learner will go on from, not for every copy that is only read.
     pub fn check_state(&self) -> Result<(), GpError> {
         let invalid = |reason: String| Err(GpError::InvalidState(reason));
         let m = self.basis_len();
@@ -163,6 +166,7 @@ impl<K: Kernel> OnlineGp<K> {
             ));
         }
         let d = self.dim();
+        let c_scale = self.c_scale();
         let mut k = vec![0.0; m];
         let mut ck = vec![0.0; m];
         let mut diag = vec![0.0; m];
@@ -171,7 +175,7 @@ impl<K: Kernel> OnlineGp<K> {
             self.kernel.eval_rows(&self.basis, x, &mut k);
             let prior = self.kernel.diag(x);
             // k(x, x) + kᵀCk, with a tolerance for the rounding of m-term sums.
-            let scale = prior + k.iter().map(|v| v.abs()).sum::<f64>().powi(2) * self.c_scale();
+            let scale = prior + k.iter().map(|v| v.abs()).sum::<f64>().powi(2) * c_scale;
             let variance = prior + self.c.quad_form(&k);
             if variance.is_nan() || variance < -1e-6 * scale {
                 return invalid(format!(

@@ -247,8 +247,21 @@ pub struct QModel {
 
 impl QModel {
     /// The invariants of a model that came from outside, for states of `state_dim`
-    /// components.
+    /// components: [`QModel::check_to_act`] and the GP's own numerical invariants.
     fn check(&self, state_dim: usize) -> Result<(), InvalidState> {
+        self.check_to_act(state_dim)?;
+        self.gp
+            .check_state()
+            .map_err(|err| InvalidState(format!("the GP: {err}")))
+    }
+
+    /// What an actor needs of a model from outside to act without harm: its shapes fit
+    /// states of `state_dim` components, its configuration is valid (decoding has checked
+    /// that every value is finite). A model that passes this and not [`QModel::check`]
+    /// acts badly, never unsafely. Workers check every snapshot this way only: the GP's
+    /// O(m³) check of every snapshot by every worker took three quarters of a 4-worker
+    /// `mc-gp-q` run's CPU.
+    fn check_to_act(&self, state_dim: usize) -> Result<(), InvalidState> {
         self.config.validate()?;
         InvalidState::same("the state bounds' dimension", self.bounds.len(), state_dim)?;
         InvalidState::same("the GP's input dimension", self.gp.dim(), state_dim + 1)?;
@@ -262,10 +275,7 @@ impl QModel {
         InvalidState::same("the GP's sparsity", self.gp.sparsity(), sparsity)?;
         InvalidState::unless((0.0..=1.0).contains(&self.epsilon), || {
             format!("epsilon {} is outside [0, 1]", self.epsilon)
-        })?;
-        self.gp
-            .check_state()
-            .map_err(|err| InvalidState(format!("the GP: {err}")))
+        })
     }
 
     fn new(config: &Config, env: &dyn Environment) -> Result<Self, ConfigError> {
@@ -613,7 +623,7 @@ impl Learner for GpQ {
 
     fn check_snapshot(snapshot: &QModel, shapes: Shapes) -> Result<(), InvalidState> {
         InvalidState::same("the action slots (a Discrete index)", shapes.action_dim, 1)?;
-        snapshot.check(shapes.state_dim)
+        snapshot.check_to_act(shapes.state_dim)
     }
 
     fn check_restored(&self, fresh: &Self, _stats: &UpdateStats) -> Result<(), InvalidState> {
