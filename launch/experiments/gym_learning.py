@@ -45,6 +45,9 @@ def run(preset, seed, budget, sets, stop=None):
                    "--out", str(out)] + budget
         for kv in sets:
             command += ["--set", kv]
+        if out.exists():
+            # An unfinished run (stopped by --screen, or killed): run it again from scratch.
+            command.append("--overwrite")
         print(" ".join(command[1:]), file=sys.stderr, flush=True)
         (out / "stopped").unlink(missing_ok=True)
         child = subprocess.Popen(["nice", "-n", "5"] + command, stdout=subprocess.DEVNULL)
