@@ -14,7 +14,6 @@ the overrides). Each prints one Markdown row per seed set against the issue's ta
 import argparse
 import csv
 import hashlib
-import signal
 import statistics
 import subprocess
 import sys
@@ -51,14 +50,15 @@ def run(preset, seed, budget, sets, stop=None):
         print(" ".join(command[1:]), file=sys.stderr, flush=True)
         (out / "stopped").unlink(missing_ok=True)
         child = subprocess.Popen(["nice", "-n", "5"] + command, stdout=subprocess.DEVNULL)
+        stopped = False
         while child.poll() is None:
             time.sleep(1)
             if stop and any(stop(r) for r in read_rows(out)):
                 child.kill()
                 child.wait()
                 (out / "stopped").write_text("")
-                break
-        if child.returncode not in (0, -signal.SIGKILL):
+                stopped = True
+        if child.returncode != 0 and not stopped:
             raise SystemExit(f"{' '.join(command)}: exit status {child.returncode}")
     return read_rows(out)
 
