@@ -69,6 +69,9 @@ pub struct Summary {
     pub basis_size: usize,
     /// Episodes an on-policy learner received for an older policy version and skipped.
     pub stale_episodes: u64,
+    /// Allotted episodes of a replaced worker's unfinished share that an on-policy learner
+    /// wrote off (arrived or not) and had the replacement collect again.
+    pub written_off_episodes: u64,
     /// Episodes that were published but never learned from: refused at a boundary
     /// (malformed, non-finite, foreign run) or lost with a killed learner.
     pub dropped_episodes: u64,
@@ -93,6 +96,9 @@ pub struct Summary {
     /// in-process loop hands every episode over directly and reports its count).
     pub episodes_published: u64,
     pub episodes_received: u64,
+    /// Episodes published by each worker index, over its incarnations (services only).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub episodes_published_by_worker: Vec<u64>,
     /// Episodes whose (worker, index) arrived more than once.
     pub duplicate_episodes: u64,
     /// Where the environment defines when it is solved (`mountain-car`: gymnasium's mean
@@ -137,6 +143,7 @@ impl Summary {
             eval_episodes: config.evaluation.episodes,
             basis_size: last.basis_size,
             stale_episodes: 0,
+            written_off_episodes: 0,
             dropped_episodes: 0,
             worker_restarts: 0,
             simulator_restarts: 0,
@@ -146,6 +153,7 @@ impl Summary {
             episodes_lost_in_flight: 0,
             episodes_published: last.episodes,
             episodes_received: last.episodes,
+            episodes_published_by_worker: Vec::new(),
             duplicate_episodes: 0,
             solved_at_episode: None,
             processes: None,

@@ -206,6 +206,8 @@ pub fn episode_sample(bytes: &[u8]) -> (EpisodeHeader, Vec<f64>) {
         total_return: f64::from_bits(take(8)),
         env_seed: take(8),
         terminated: take(1) as u8,
+        // The ticket only sorts an episode into its batch; a hostile one is stale at worst.
+        ..EpisodeHeader::default()
     };
     let values = bytes[n..]
         .chunks_exact(8)

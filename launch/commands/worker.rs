@@ -16,6 +16,9 @@ pub struct WorkerArgs {
     /// This worker's index (its simulator has the same).
     #[arg(long)]
     pub worker: u32,
+    /// Which start of this worker this is (0 first; the launcher counts replacements).
+    #[arg(long, default_value_t = 0)]
+    pub incarnation: u64,
 }
 
 pub fn run(args: WorkerArgs) -> Result<()> {
@@ -25,6 +28,7 @@ pub fn run(args: WorkerArgs) -> Result<()> {
     let options = WorkerOptions {
         run: args.service.run()?,
         worker: args.worker,
+        incarnation: args.incarnation,
         envs: config.run.envs_per_worker as usize,
         state_dim: probe.state_dim(),
         action_dim: probe.action_space().dim(),

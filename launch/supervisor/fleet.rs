@@ -132,14 +132,19 @@ impl<'a> Fleet<'a> {
             Some(schedule) => schedule.first_index(worker, from_update),
             None => *starts << EPISODE_RANGE_BITS,
         };
+        let incarnation = *starts;
         *starts += 1;
         let which = vec!["--worker".into(), worker.to_string()];
         let mut sim_args = which.clone();
         sim_args.extend(["--first-episode".into(), first_episode.to_string()]);
         self.children
             .spawn(Role::Simulator(worker), "sim", &self.args, &sim_args)?;
+        // The learner hears the incarnation in the worker's reports: a replacement takes
+        // over its predecessor's unfinished share (docs/design.md §3.2).
+        let mut worker_args = which;
+        worker_args.extend(["--incarnation".into(), incarnation.to_string()]);
         self.children
-            .spawn(Role::Worker(worker), "worker", &self.args, &which)
+            .spawn(Role::Worker(worker), "worker", &self.args, &worker_args)
     }
 
     /// Replace the service that exited (and what must go with it), after recording its

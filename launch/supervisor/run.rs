@@ -233,6 +233,8 @@ fn supervise(
     let lost = published.saturating_sub(learned.received);
     let mut summary = Summary::new(config, false, &last, eval.as_ref(), output.wall_s());
     summary.stale_episodes = learned.stale;
+    summary.written_off_episodes = learned.written_off;
+    summary.episodes_published_by_worker = tally.published_by_worker(config.run.workers);
     summary.dropped_episodes = learned.refused + lost;
     summary.episodes_published = published;
     summary.episodes_received = learned.received;

@@ -14,6 +14,7 @@ pub struct LearnerCounts {
     pub stale: u64,
     pub refused: u64,
     pub duplicates: u64,
+    pub written_off: u64,
 }
 
 impl LearnerCounts {
@@ -23,6 +24,7 @@ impl LearnerCounts {
             stale: report.stale,
             refused: report.refused,
             duplicates: report.duplicates,
+            written_off: report.written_off,
         }
     }
 
@@ -32,6 +34,7 @@ impl LearnerCounts {
             stale: self.stale + other.stale,
             refused: self.refused + other.refused,
             duplicates: self.duplicates + other.duplicates,
+            written_off: self.written_off + other.written_off,
         }
     }
 }
@@ -48,8 +51,10 @@ pub struct Tally {
     pub finished: Option<LearnerReport>,
     /// The latest report of each worker's current incarnation.
     workers: BTreeMap<u32, WorkerReport>,
-    /// Published and discarded by worker incarnations that are gone.
+    /// Published and discarded by worker incarnations that are gone (published also by
+    /// worker index).
     banked_published: u64,
+    banked_published_by_worker: BTreeMap<u32, u64>,
     banked_discarded: u64,
     /// Episodes in flight in worker pairs that were replaced.
     pub lost_in_flight: u64,
@@ -97,6 +102,7 @@ impl Tally {
     pub fn bank_worker(&mut self, worker: u32) {
         if let Some(report) = self.workers.remove(&worker) {
             self.banked_published += report.published;
+            *self.banked_published_by_worker.entry(worker).or_default() += report.published;
             self.banked_discarded += report.discarded;
             self.lost_in_flight += report.in_flight;
         }
@@ -109,6 +115,16 @@ impl Tally {
 
     pub fn workers_closed(&self) -> usize {
         self.workers.values().filter(|w| w.closing != 0).count()
+    }
+
+    /// Episodes published by each of `workers` worker indices, over their incarnations.
+    pub fn published_by_worker(&self, workers: u32) -> Vec<u64> {
+        (0..workers)
+            .map(|w| {
+                self.banked_published_by_worker.get(&w).copied().unwrap_or(0)
+                    + self.workers.get(&w).map_or(0, |r| r.published)
+            })
+            .collect()
     }
 
     /// Episodes published and discarded by every worker incarnation.

@@ -6,9 +6,11 @@
 //! ones, queue the rest), update (hand the driver its batches, publish its snapshots) and
 //! report.
 //!
-//! - It waits for E episodes per update (E = the algorithm's `episodes_per_update`) from
-//!   any workers. On-policy learners use only episodes of the current version and count
-//!   the rest as stale; off-policy ones take every episode.
+//! - It waits for E episodes per update (E = the algorithm's `episodes_per_update`).
+//!   Off-policy learners take the first E to arrive, from any workers. On-policy ones
+//!   allot the E episodes of each version to the workers as they publish it ([`allotted`]):
+//!   the batch is exactly the episodes started with the version, whatever order they
+//!   finish in; an episode outside the allotment is counted as stale.
 //! - In deterministic mode it consumes episodes in the [`Schedule`]'s order, holding
 //!   early arrivals back, so it learns exactly what `inprocess::train` learns.
 //! - It reports progress to the launcher after every update, a `Finished` report with the
@@ -19,18 +21,26 @@
 //!   `gprl_wire::checkpoint`); a learner started from a checkpoint continues its version
 //!   numbering, so a killed learner's replacement picks up where the checkpoint stands.
 
+mod allotted;
+
 use std::collections::{BTreeMap, HashSet, VecDeque};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use allotted::{Allotment, Heard};
 use gprl_rl::algorithm::Batching;
+use gprl_rl::allotment::{Share, Ticket};
 use gprl_rl::driver::{self, Cadence, Ended, Transport, UpdateStats};
 use gprl_rl::evaluation::{Evaluation, Evaluator};
 use gprl_rl::schedule::Schedule;
 use gprl_rl::{Episode, LearnError, Learner, Shapes};
 use gprl_wire::checkpoint::{self, LearnerCheckpoint};
-use gprl_wire::codec::{encode_snapshot, read_episode_for, snapshot_capacity};
-use gprl_wire::messages::{EpisodeHeader, LearnerReport, ReportHeader, ReportKind, SnapshotHeader};
+use gprl_wire::codec::{
+    allotment_bytes, encode_snapshot, read_episode_for, snapshot_capacity, snapshot_sample,
+};
+use gprl_wire::messages::{
+    EpisodeHeader, LearnerReport, ReportHeader, ReportKind, SnapshotHeader, WorkerReport,
+};
 use gprl_wire::ports::Ipc;
 use gprl_wire::{run, Channel, Receiver, RunId, RunNode, Sender, ServiceNames, WireError};
 use iceoryx2::prelude::*;
@@ -95,6 +105,7 @@ struct Counts {
     stale: u64,
     refused: u64,
     duplicates: u64,
+    written_off: u64,
 }
 
 /// The (worker, index) of the latest episodes, to catch one arriving twice. Bounded, so a
@@ -130,16 +141,21 @@ enum Queue {
     Arrival(VecDeque<Episode>, usize),
     /// Schedule order: keyed by global episode index.
     Scheduled(Schedule, BTreeMap<u64, Episode>),
+    /// On-policy: the episodes allotted with the version published last.
+    Allotted(Allotment),
 }
 
 impl Queue {
-    fn push(&mut self, episode: Episode) {
+    /// Queue `episode`; an episode the queue has no place for comes back (stale).
+    fn push(&mut self, ticket: Ticket, episode: Episode) -> Result<(), Episode> {
         match self {
             Queue::Arrival(queue, _) => queue.push_back(episode),
             Queue::Scheduled(schedule, pending) => {
                 pending.insert(schedule.global(episode.worker, episode.index), episode);
             }
+            Queue::Allotted(allotment) => return allotment.admit(ticket, episode),
         }
+        Ok(())
     }
 
     /// The batch of update `update`, if all of it is here.
@@ -159,6 +175,7 @@ impl Queue {
                 }
                 Some(globals.iter().filter_map(|g| pending.remove(g)).collect())
             }
+            Queue::Allotted(allotment) => allotment.take_batch(),
         }
     }
 }
@@ -179,9 +196,11 @@ pub fn learn<L: Learner>(
     // its episodes reach the learner.
     let episodes = Channel::open(&node, names.episodes()?)?.receiver()?;
     let reports = Channel::open(&node, names.learner_reports()?)?.sender(1)?;
+    // Before any worker starts: a replacement's first report says it replaced one.
+    let worker_reports = Channel::open(&node, names.worker_reports()?)?.receiver()?;
     // Made for the largest snapshot at once, as the launcher sized the service.
-    let snapshots =
-        Channel::open(&node, names.snapshots()?)?.sender(snapshot_capacity(learner)?)?;
+    let largest = snapshot_capacity(learner)? + allotment_bytes(options.workers);
+    let snapshots = Channel::open(&node, names.snapshots()?)?.sender(largest)?;
 
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
@@ -197,19 +216,29 @@ pub fn learn<L: Learner>(
             Schedule::new(options.workers, batching.episodes_per_update),
             BTreeMap::new(),
         )
+    } else if batching.on_policy {
+        // A restarted learner publishes version numbers its predecessor used: the epoch
+        // tells their allotments apart. Never 0, the epoch of a run without allotments.
+        let epoch = RunId::fresh().0 | 1;
+        Queue::Allotted(Allotment::new(
+            epoch,
+            options.workers,
+            batching.episodes_per_update,
+        ))
     } else {
         Queue::Arrival(VecDeque::new(), batching.episodes_per_update)
     };
     let mut service = Service {
         node: &node,
         episodes: &episodes,
+        worker_reports: &worker_reports,
         waitset: &waitset,
         snapshots: &snapshots,
         reports: &reports,
         options: &options,
-        on_policy: batching.on_policy,
         started,
         queue,
+        snapshot: Vec::new(),
         seen: RecentEpisodes::default(),
         counts: Counts::default(),
         turn: 0,
@@ -253,14 +282,15 @@ pub fn learn<L: Learner>(
 struct Service<'a, F> {
     node: &'a RunNode,
     episodes: &'a Receiver<f64, EpisodeHeader>,
+    worker_reports: &'a Receiver<WorkerReport, ReportHeader>,
     waitset: &'a WaitSet<Ipc>,
     snapshots: &'a Sender<u8, SnapshotHeader>,
     reports: &'a Sender<LearnerReport, ReportHeader>,
     options: &'a LearnerOptions,
-    /// Whether only episodes of the current version are learned from.
-    on_policy: bool,
     started: Instant,
     queue: Queue,
+    /// The encoding of the latest snapshot (published again when its allotment changes).
+    snapshot: Vec<u8>,
     seen: RecentEpisodes,
     counts: Counts,
     /// Turns of [`Service::admit`] so far.
@@ -305,13 +335,14 @@ impl<F> Service<'_, F> {
             let read = match &arrival {
                 Ok(sample) => {
                     read_episode_for(sample.header(), sample.items(), self.options.shapes)
+                        .map(|episode| (episode, sample.header().ticket()))
                         .map_err(|reason| (*sample.header(), reason.to_string()))
                 }
                 Err(refused) => Err((refused.header, refused.reason.to_string())),
             };
             drop(arrival);
             match read {
-                Ok(episode) => self.sort(episode),
+                Ok((episode, ticket)) => self.sort(episode, ticket),
                 Err((header, reason)) => {
                     // The reason goes to the run's stderr: a refused episode is a fault
                     // of a simulator or of the wire, and the user must hear of it.
@@ -323,22 +354,68 @@ impl<F> Service<'_, F> {
                 }
             }
         }
+        // After the episodes: a replacement reports only once its predecessor is dead, so
+        // everything the predecessor sent is counted before its share is written off.
+        self.hear_workers()?;
         Ok(true)
     }
 
+    /// Read the workers' reports: a worker heard as a new incarnation takes over its
+    /// predecessor's unfinished share, which is then published again.
+    fn hear_workers(&mut self) -> Result<(), LearnerError> {
+        let mut reallotted = false;
+        while let Some(arrival) = self.worker_reports.receive()? {
+            let Ok(sample) = arrival else {
+                continue; // another run's: the launcher logs those
+            };
+            let Some(report) = sample.items().first().copied() else {
+                continue;
+            };
+            // After the target the open allotment is never learned from: nothing to redo.
+            if let (Queue::Allotted(allotment), Some(_)) = (&mut self.queue, &self.finished) {
+                if let Heard::Reallotted(episodes) =
+                    allotment.heard(report.worker, report.incarnation)
+                {
+                    self.counts.written_off += u64::from(episodes);
+                    reallotted = true;
+                }
+            }
+        }
+        if reallotted {
+            if let Queue::Allotted(allotment) = &self.queue {
+                let shares = allotment.shares().unwrap_or_default().to_vec();
+                let epoch = allotment.epoch();
+                self.send_snapshot(self.version, epoch, &shares)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn send_snapshot(&self, version: u64, epoch: u64, shares: &[Share]) -> Result<(), WireError> {
+        let header = SnapshotHeader {
+            run_id: self.options.run.0,
+            version,
+            len: self.snapshot.len() as u64,
+            epoch,
+            shares: shares.len() as u32,
+        };
+        if shares.is_empty() {
+            self.snapshots.send_copy(header, &self.snapshot)?;
+        } else {
+            self.snapshots
+                .send_copy(header, &snapshot_sample(&self.snapshot, shares))?;
+        }
+        Ok(())
+    }
+
     /// Count a well-formed episode as a duplicate, stale, or after the target, or queue it.
-    fn sort(&mut self, episode: Episode) {
+    fn sort(&mut self, episode: Episode, ticket: Ticket) {
         if !self.seen.first_arrival(episode.worker, episode.index) {
             self.counts.duplicates += 1;
         } else if self.finished.is_none() {
             // Target reached: only counted from now on.
-        } else if self.on_policy
-            && !self.options.deterministic
-            && episode.policy_version != self.version
-        {
+        } else if self.queue.push(ticket, episode).is_err() {
             self.counts.stale += 1;
-        } else {
-            self.queue.push(episode);
         }
     }
 
@@ -360,6 +437,7 @@ impl<F> Service<'_, F> {
             stale: counts.stale,
             refused: counts.refused,
             duplicates: counts.duplicates,
+            written_off: counts.written_off,
             wall_s: self.started.elapsed().as_secs_f64(),
             kind,
             ..LearnerReport::default()
@@ -377,16 +455,20 @@ impl<L: Learner, F: FnOnce(&L)> Transport<L> for Service<'_, F> {
     type Error = LearnerError;
 
     fn publish(&mut self, version: u64, snapshot: L::Snapshot) -> Result<(), LearnerError> {
-        let bytes = encode_snapshot(&snapshot)?;
-        publish_snapshot(self.snapshots, self.options.run, version, &bytes)?;
+        self.snapshot = encode_snapshot(&snapshot)?;
         self.version = version;
-        // On-policy: what waited in the queue was collected with the old version.
-        if let Queue::Arrival(waiting, _) = &mut self.queue {
-            if self.on_policy {
-                self.counts.stale += waiting.len() as u64;
-                waiting.clear();
+        // An allotment names each worker's incarnation: hear every worker first (a
+        // restarted learner does not know them; the workers report at least every 100 ms).
+        while matches!(&self.queue, Queue::Allotted(a) if !a.heard_every_worker()) {
+            if !self.admit()? {
+                return Ok(()); // stopped: next_batch says so
             }
         }
+        let (epoch, shares) = match &mut self.queue {
+            Queue::Allotted(allotment) => (allotment.epoch(), allotment.open(version)),
+            _ => (0, Vec::new()),
+        };
+        self.send_snapshot(version, epoch, &shares)?;
         Ok(())
     }
 
@@ -436,21 +518,6 @@ impl<L: Learner, F: FnOnce(&L)> Transport<L> for Service<'_, F> {
         }
         Ok(self.report(stats, ReportKind::Finished, evaluation)?)
     }
-}
-
-fn publish_snapshot(
-    snapshots: &Sender<u8, SnapshotHeader>,
-    run: RunId,
-    version: u64,
-    bytes: &[u8],
-) -> Result<(), WireError> {
-    let header = SnapshotHeader {
-        run_id: run.0,
-        version,
-        len: bytes.len() as u64,
-    };
-    snapshots.send_copy(header, bytes)?;
-    Ok(())
 }
 
 #[cfg(test)]

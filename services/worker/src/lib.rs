@@ -3,8 +3,10 @@
 //!
 //! The loop, one simulator request per turn:
 //! 1. take the newest snapshot, if the learner published one;
-//! 2. start the episodes that may start: at once, or in `--deterministic` mode only with
-//!    the policy version the schedule gives them;
+//! 2. start the episodes that may start: at once (off-policy learners), as many as the
+//!    snapshot's allotment gives this worker incarnation (on-policy learners: the batch of
+//!    a version is exactly the episodes started with it, `docs/design.md` §3.2), or in
+//!    `--deterministic` mode only with the policy version the schedule gives them;
 //! 3. choose an action for every running episode and send all of them in one request;
 //! 4. fold the response into the episodes, and publish each one that ended.
 //!
@@ -21,10 +23,13 @@
 
 use std::time::Duration;
 
+use gprl_rl::allotment::{Share, Ticket};
 use gprl_rl::schedule::Schedule;
 use gprl_rl::seeding::{self, Stream};
 use gprl_rl::{ActMode, Actor, Episode, Learner, Shapes, StepOutcome};
-use gprl_wire::codec::{decode_policy, episode_header, layout_of, write_episode};
+use gprl_wire::codec::{
+    decode_policy, episode_header, layout_of, split_snapshot_sample, write_episode,
+};
 use gprl_wire::layout::{EpisodeLayout, Report, SimLayout};
 use gprl_wire::messages::{EpisodeHeader, ReportHeader, SimHeader, SnapshotHeader, WorkerReport};
 use gprl_wire::{
@@ -37,6 +42,9 @@ use rand::rngs::StdRng;
 pub struct WorkerOptions {
     pub run: RunId,
     pub worker: u32,
+    /// Which start of this worker this is (0, then 1 for its first replacement, …): an
+    /// allotment names the incarnation each share belongs to.
+    pub incarnation: u64,
     /// Environments in this worker's simulator.
     pub envs: usize,
     pub state_dim: usize,
@@ -121,6 +129,8 @@ struct Running<A> {
     state: Vec<f64>,
     /// The action sent in the pending request.
     action: Vec<f64>,
+    /// The allotment it was started under.
+    ticket: Ticket,
 }
 
 /// The episodes started in the simulator and not finished yet.
@@ -132,6 +142,47 @@ fn in_flight<A>(slots: &[Slot<A>]) -> u64 {
 struct Policy<S> {
     version: u64,
     snapshot: S,
+    /// The learner incarnation that published it.
+    epoch: u64,
+    /// Its allotment, one share per worker (empty: start episodes without one).
+    shares: Vec<Share>,
+}
+
+impl<S> Policy<S> {
+    /// The episodes this worker incarnation may start with this policy (`None`: no limit).
+    fn share(&self, options: &WorkerOptions) -> Option<u32> {
+        if self.shares.is_empty() {
+            return None;
+        }
+        let share = self.shares.get(options.worker as usize).copied();
+        Some(
+            share
+                .filter(|s| s.incarnation == options.incarnation)
+                .map_or(0, |s| s.episodes),
+        )
+    }
+}
+
+/// The episodes started with one allotment (a learner incarnation's version).
+#[derive(Default)]
+struct Serving {
+    epoch: u64,
+    version: u64,
+    started: u32,
+}
+
+impl Serving {
+    /// Follow `policy`: a new allotment starts the count again; the same one published
+    /// again (a share moved to another worker's replacement) keeps it.
+    fn follow<S>(&mut self, policy: &Policy<S>) {
+        if (self.epoch, self.version) != (policy.epoch, policy.version) {
+            *self = Serving {
+                epoch: policy.epoch,
+                version: policy.version,
+                started: 0,
+            };
+        }
+    }
 }
 
 /// Collect episodes with the learner `L`'s actors until SIGINT or SIGTERM.
@@ -152,7 +203,7 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
 
     // Handshake: the first snapshot proves the learner listens for episodes (it subscribes
     // before it publishes), and a subscriber on the request line proves the simulator is up.
-    let Some(mut policy) = wait_for_snapshot::<L>(&node, &snapshots, options.shapes())? else {
+    let Some(mut policy) = wait_for_snapshot::<L>(&node, &snapshots, &reports, &options)? else {
         return Ok(stats);
     };
     while requests_channel.receivers() == 0 {
@@ -164,14 +215,19 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
 
     let mut slots: Vec<Slot<L::Actor>> = (0..options.envs).map(|_| Slot::Idle).collect();
     let mut sequence = 0u64;
+    let mut serving = Serving::default();
     'turns: loop {
         if let Some(newer) = latest_snapshot::<L>(&snapshots, options.shapes())? {
             policy = newer;
         }
-        start_episodes::<L>(&mut slots, &policy, &options)?;
+        serving.follow(&policy);
+        start_episodes::<L>(&mut slots, &policy, &mut serving, &options)?;
         let any_running = slots.iter().any(|s| matches!(s, Slot::Running(_)));
         if !any_running && sequence > 0 {
-            // Deterministic mode: every episode waits for a version not published yet.
+            // Every episode waits for a version not published yet: this worker's share
+            // is done, or the schedule's version is still to come. Say we are alive
+            // (a restarted learner needs every worker's incarnation before it allots).
+            publish_report(&reports, &options, &stats, in_flight(&slots), false)?;
             snapshots.wait(options.spin, BLOCK)?;
             if run::stop_requested(&node) {
                 break;
@@ -200,13 +256,15 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
         let running = in_flight(&slots);
         let env_reports = layout.reports(response.items());
         for (env, (slot, report)) in slots.iter_mut().zip(env_reports).enumerate() {
-            if let Some(finished) = fold_report(slot, report, &options, env)? {
+            if let Some((finished, ticket)) = fold_report(slot, report, &options, env)? {
                 if finished.policy_version > policy.version {
                     stats.discarded += 1;
                     publish_report(&reports, &options, &stats, running, false)?;
                     continue;
                 }
-                if !deliver_episode(&node, &episode_channel, &episodes, &finished, &options)? {
+                let delivered =
+                    deliver_episode(&node, &episode_channel, &episodes, &finished, ticket, &options)?;
+                if !delivered {
                     // A stop request came first: the episode is not delivered and not
                     // counted; stop cleanly.
                     break 'turns;
@@ -237,11 +295,12 @@ fn deliver_episode(
     channel: &Channel<f64, EpisodeHeader>,
     episodes: &Sender<f64, EpisodeHeader>,
     episode: &Episode,
+    ticket: Ticket,
     options: &WorkerOptions,
 ) -> Result<bool, WorkerError> {
     loop {
         if channel.receivers() > 0 {
-            match publish_episode(episodes, episode, options) {
+            match publish_episode(episodes, episode, ticket, options) {
                 Ok(0) => {}
                 Ok(_) => return Ok(true),
                 // A stop request cut short the wait for room at the learner.
@@ -256,17 +315,20 @@ fn deliver_episode(
     }
 }
 
-/// Block until the first snapshot arrives (`None` when a stop request comes first).
+/// Block until the first snapshot arrives (`None` when a stop request comes first),
+/// saying hello every [`BLOCK`] meanwhile.
 fn wait_for_snapshot<L: Learner>(
     node: &RunNode,
     snapshots: &Receiver<u8, SnapshotHeader>,
-    shapes: Shapes,
+    reports: &Sender<WorkerReport, ReportHeader>,
+    options: &WorkerOptions,
 ) -> Result<Option<Policy<L::Snapshot>>, WorkerError> {
     loop {
-        if let Some(policy) = latest_snapshot::<L>(snapshots, shapes)? {
+        if let Some(policy) = latest_snapshot::<L>(snapshots, options.shapes())? {
             return Ok(Some(policy));
         }
         snapshots.wait(Duration::ZERO, BLOCK)?;
+        publish_report(reports, options, &WorkerStats::default(), 0, false)?;
         if run::stop_requested(node) {
             return Ok(None);
         }
@@ -282,19 +344,31 @@ fn latest_snapshot<L: Learner>(
     let mut newest = None;
     while let Some(arrival) = snapshots.receive()? {
         match arrival {
-            Ok(sample) if sample.header().len == sample.items().len() as u64 => {
-                let version = sample.header().version;
-                match decode_policy::<L>(sample.items(), shapes) {
-                    Ok(snapshot) => newest = Some(Policy { version, snapshot }),
+            Ok(sample) => {
+                let header = *sample.header();
+                let version = header.version;
+                let Some((bytes, shares)) = split_snapshot_sample(&header, sample.items()) else {
+                    eprintln!(
+                        "worker: refused snapshot version {version}: {} bytes, its header says \
+                         {} and {} shares",
+                        sample.items().len(),
+                        header.len,
+                        header.shares
+                    );
+                    continue;
+                };
+                match decode_policy::<L>(bytes, shapes) {
+                    Ok(snapshot) => {
+                        newest = Some(Policy {
+                            version,
+                            snapshot,
+                            epoch: header.epoch,
+                            shares,
+                        })
+                    }
                     Err(err) => eprintln!("worker: refused snapshot version {version}: {err}"),
                 }
             }
-            Ok(sample) => eprintln!(
-                "worker: refused snapshot version {}: {} bytes, its header says {}",
-                sample.header().version,
-                sample.items().len(),
-                sample.header().len
-            ),
             Err(refused) => eprintln!(
                 "worker: refused snapshot version {}: {}",
                 refused.header.version, refused.reason
@@ -304,16 +378,22 @@ fn latest_snapshot<L: Learner>(
     Ok(newest)
 }
 
-/// Give every waiting episode that may start now an actor built from the current policy.
+/// Give every waiting episode that may start now an actor built from the current policy
+/// (under an allotment, no more than this worker's share; `serving` counts them).
 fn start_episodes<L: Learner>(
     slots: &mut [Slot<L::Actor>],
     policy: &Policy<L::Snapshot>,
+    serving: &mut Serving,
     options: &WorkerOptions,
 ) -> Result<(), WorkerError> {
+    let share = policy.share(options);
     for slot in slots.iter_mut() {
         let Slot::Waiting(episode) = slot else {
             continue;
         };
+        if share.is_some_and(|share| serving.started >= share) {
+            break;
+        }
         if let Some(schedule) = options.schedule {
             let wanted = schedule
                 .slot(schedule.global(options.worker, episode.index))
@@ -329,6 +409,12 @@ fn start_episodes<L: Learner>(
                 continue;
             }
         }
+        let ticket = Ticket {
+            epoch: policy.epoch,
+            incarnation: options.incarnation,
+            slot: serving.started,
+        };
+        serving.started += 1;
         let mut episode = std::mem::replace(episode, placeholder());
         episode.policy_version = policy.version;
         let state = episode.state(0).to_vec();
@@ -340,6 +426,7 @@ fn start_episodes<L: Learner>(
             act_rng,
             state,
             action: vec![0.0; options.action_dim],
+            ticket,
         });
     }
     Ok(())
@@ -393,13 +480,14 @@ fn wait_for_response(
     }
 }
 
-/// Fold one environment's report into its slot; return the episode if it just ended.
+/// Fold one environment's report into its slot; return the episode, with its ticket, if
+/// it just ended.
 fn fold_report<A: Actor>(
     slot: &mut Slot<A>,
     report: Report<'_>,
     options: &WorkerOptions,
     env: usize,
-) -> Result<Option<Episode>, WorkerError> {
+) -> Result<Option<(Episode, Ticket)>, WorkerError> {
     let mut finished = None;
     match slot {
         Slot::Running(running) => {
@@ -426,7 +514,7 @@ fn fold_report<A: Actor>(
             if outcome.done() {
                 running.episode.terminated = outcome.terminated;
                 let done = std::mem::replace(&mut running.episode, placeholder());
-                finished = Some(done);
+                finished = Some((done, running.ticket));
                 *slot = Slot::Idle;
             }
         }
@@ -455,9 +543,10 @@ fn placeholder() -> Episode {
 fn publish_episode(
     episodes: &Sender<f64, EpisodeHeader>,
     episode: &Episode,
+    ticket: Ticket,
     options: &WorkerOptions,
 ) -> Result<usize, WorkerError> {
-    let header = episode_header(episode, options.run.0, options.seed);
+    let header = episode_header(episode, options.run.0, options.seed).with_ticket(ticket);
     let reached = episodes.send_slice(layout_of(episode).values(), header, |values| {
         write_episode(episode, values);
         Ok::<_, WireError>(())
@@ -479,6 +568,7 @@ fn publish_report(
         env_steps: stats.env_steps,
         discarded: stats.discarded,
         in_flight,
+        incarnation: options.incarnation,
     };
     let header = ReportHeader {
         run_id: options.run.0,
@@ -520,6 +610,7 @@ mod tests {
         WorkerOptions {
             run: RunId(7),
             worker: 3,
+            incarnation: 0,
             envs: 1,
             state_dim: 2,
             action_dim: 2,
@@ -537,6 +628,7 @@ mod tests {
             act_rng: StdRng::seed_from_u64(0),
             state: start.to_vec(),
             action: action.to_vec(),
+            ticket: Ticket::default(),
         })
     }
 
@@ -586,7 +678,7 @@ mod tests {
             r.state(&[0.5, 0.01]);
             r.started(9, &[-0.5, 0.0]);
         });
-        let finished = fold_report(&mut slot, view(&values), &options(), 0)
+        let (finished, _) = fold_report(&mut slot, view(&values), &options(), 0)
             .expect("in step")
             .expect("the episode ended");
         assert!(finished.terminated);
@@ -626,5 +718,44 @@ mod tests {
             fold_report(&mut slot, view(&held), &options(), 1),
             Err(WorkerError::Desynchronised(1))
         ));
+    }
+
+    fn policy(epoch: u64, version: u64, shares: Vec<Share>) -> Policy<()> {
+        Policy {
+            version,
+            snapshot: (),
+            epoch,
+            shares,
+        }
+    }
+
+    #[test]
+    fn a_share_is_this_incarnations_and_a_republished_allotment_keeps_the_count() {
+        let mine = options(); // worker 3, incarnation 0
+        let shares = |incarnation| {
+            let mut shares = vec![Share::default(); 4];
+            shares[3] = Share {
+                incarnation,
+                episodes: 2,
+            };
+            shares
+        };
+        assert_eq!(policy(1, 0, vec![]).share(&mine), None, "no allotment: no limit");
+        assert_eq!(policy(1, 0, shares(0)).share(&mine), Some(2));
+        assert_eq!(policy(1, 0, shares(1)).share(&mine), Some(0), "a successor's");
+        assert_eq!(policy(1, 0, shares(0)[..2].to_vec()).share(&mine), Some(0));
+
+        let mut serving = Serving::default();
+        serving.follow(&policy(1, 5, shares(0)));
+        serving.started = 2;
+        // The same allotment published again (another worker's share moved): go on.
+        serving.follow(&policy(1, 5, shares(0)));
+        assert_eq!(serving.started, 2);
+        // A new version, or a restarted learner's same version: a new share.
+        serving.follow(&policy(1, 6, shares(0)));
+        assert_eq!(serving.started, 0);
+        serving.started = 1;
+        serving.follow(&policy(2, 6, shares(0)));
+        assert_eq!(serving.started, 0);
     }
 }

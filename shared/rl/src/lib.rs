@@ -14,6 +14,7 @@
 pub mod adam;
 pub mod algorithm;
 pub mod algorithms;
+pub mod allotment;
 pub mod config;
 pub mod discrete;
 pub mod driver;

@@ -4,13 +4,14 @@
 //! sample whose lengths disagree or that holds a non-finite number is refused with a
 //! [`RefusedEpisode`] that says why, never turned into an [`Episode`].
 
+use gprl_rl::allotment::Share;
 use gprl_rl::{Episode, Learner, Shapes};
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 use crate::decode;
 use crate::layout::EpisodeLayout;
-use crate::messages::{EpisodeHeader, EPISODE_FORMAT};
+use crate::messages::{EpisodeHeader, SnapshotHeader, EPISODE_FORMAT};
 use crate::ports::Header;
 use crate::WireError;
 
@@ -57,6 +58,10 @@ pub fn episode_header(episode: &Episode, run_id: u64, env_seed: u64) -> EpisodeH
         total_return: episode.total_return(),
         env_seed,
         terminated: u8::from(episode.terminated),
+        // No allotment: a sender that has one writes it with `with_ticket`.
+        epoch: 0,
+        incarnation: 0,
+        slot: 0,
     }
 }
 
@@ -173,6 +178,51 @@ pub fn snapshot_capacity<L: Learner>(learner: &L) -> Result<usize, WireError> {
     const LENGTHS_SLACK: usize = 64;
     let now = encode_snapshot(&learner.snapshot())?.len();
     Ok(now + 8 * learner.snapshot_growth() + LENGTHS_SLACK)
+}
+
+/// Bytes of one allotment entry behind a snapshot's encoding: the share's worker
+/// incarnation (u64) and its episodes (u32), little-endian.
+pub const SHARE_BYTES: usize = 12;
+
+/// The bytes an allotment for `workers` workers adds to a snapshot sample.
+pub fn allotment_bytes(workers: u32) -> usize {
+    SHARE_BYTES * workers as usize
+}
+
+/// `snapshot` followed by `shares`, as a snapshot sample carries them.
+pub fn snapshot_sample(snapshot: &[u8], shares: &[Share]) -> Vec<u8> {
+    let mut bytes = Vec::with_capacity(snapshot.len() + SHARE_BYTES * shares.len());
+    bytes.extend_from_slice(snapshot);
+    for share in shares {
+        bytes.extend_from_slice(&share.incarnation.to_le_bytes());
+        bytes.extend_from_slice(&share.episodes.to_le_bytes());
+    }
+    bytes
+}
+
+/// A snapshot sample's encoding and allotment, checked against its header: `None` when
+/// the lengths disagree.
+pub fn split_snapshot_sample<'a>(
+    header: &SnapshotHeader,
+    items: &'a [u8],
+) -> Option<(&'a [u8], Vec<Share>)> {
+    let len = usize::try_from(header.len).ok()?;
+    let tail = SHARE_BYTES.checked_mul(header.shares as usize)?;
+    if len.checked_add(tail)? != items.len() {
+        return None;
+    }
+    let (snapshot, allotment) = items.split_at(len);
+    let shares = allotment
+        .chunks_exact(SHARE_BYTES)
+        .map(|entry| {
+            let (incarnation, episodes) = entry.split_at(8);
+            Share {
+                incarnation: u64::from_le_bytes(incarnation.try_into().unwrap_or_default()),
+                episodes: u32::from_le_bytes(episodes.try_into().unwrap_or_default()),
+            }
+        })
+        .collect();
+    Some((snapshot, shares))
 }
 
 /// A snapshot decoded from the bytes of a sample (bounded: [`crate::decode`]).
@@ -340,5 +390,37 @@ mod tests {
             snapshot
         );
         assert!(decode_snapshot::<(u64, Vec<f64>)>(&bytes[..bytes.len() - 1]).is_err());
+    }
+
+    #[test]
+    fn an_allotment_travels_behind_the_snapshot_and_a_length_mismatch_is_refused() {
+        let shares = [
+            Share {
+                incarnation: 0,
+                episodes: 2,
+            },
+            Share {
+                incarnation: 1 << 40,
+                episodes: u32::MAX,
+            },
+        ];
+        let bytes = snapshot_sample(b"policy", &shares);
+        let mut header = SnapshotHeader {
+            len: 6,
+            shares: 2,
+            ..SnapshotHeader::default()
+        };
+        let (snapshot, read) = split_snapshot_sample(&header, &bytes).expect("fits");
+        assert_eq!((snapshot, read.as_slice()), (&b"policy"[..], &shares[..]));
+        header.shares = 3;
+        assert!(split_snapshot_sample(&header, &bytes).is_none());
+        header.shares = u32::MAX;
+        header.len = u64::MAX;
+        assert!(split_snapshot_sample(&header, &bytes).is_none());
+        let plain = SnapshotHeader {
+            len: 6,
+            ..SnapshotHeader::default()
+        };
+        assert_eq!(split_snapshot_sample(&plain, b"policy").map(|s| s.1), Some(vec![]));
     }
 }

@@ -7,14 +7,16 @@
 
 use gprl_rl::driver::UpdateStats;
 use gprl_rl::evaluation::Evaluation;
+use gprl_rl::allotment::Ticket;
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::ports::{Header, Refusal};
 
 /// The layout version of [`EpisodeHeader`] and its values; bumped when either changes.
 /// Format 2: states and actions of any dimension, as a flat slice of `f64`
-/// ([`crate::layout::EpisodeLayout`]).
-pub const EPISODE_FORMAT: u32 = 2;
+/// ([`crate::layout::EpisodeLayout`]). Format 3: the header carries the episode's ticket
+/// (`epoch`, `incarnation`, `slot`: [`gprl_rl::allotment::Ticket`]).
+pub const EPISODE_FORMAT: u32 = 3;
 
 /// What travels in front of an episode's values.
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -43,6 +45,35 @@ pub struct EpisodeHeader {
     pub env_seed: u64,
     /// 1 when the episode ended in a terminal state, 0 when it was truncated.
     pub terminated: u8,
+    /// The ticket ([`gprl_rl::allotment::Ticket`]): the learner incarnation whose
+    /// allotment the episode was started under (0 when the run allots nothing: off-policy
+    /// or deterministic), …
+    pub epoch: u64,
+    /// … the worker incarnation that started it, …
+    pub incarnation: u64,
+    /// … and its slot within that worker's share of its version.
+    pub slot: u32,
+}
+
+impl EpisodeHeader {
+    /// The episode's ticket.
+    pub fn ticket(&self) -> Ticket {
+        Ticket {
+            epoch: self.epoch,
+            incarnation: self.incarnation,
+            slot: self.slot,
+        }
+    }
+
+    /// This header with `ticket` written into it.
+    pub fn with_ticket(self, ticket: Ticket) -> Self {
+        Self {
+            epoch: ticket.epoch,
+            incarnation: ticket.incarnation,
+            slot: ticket.slot,
+            ..self
+        }
+    }
 }
 
 /// What travels in front of a policy snapshot's bytes.
@@ -55,6 +86,12 @@ pub struct SnapshotHeader {
     pub version: u64,
     /// Length of the bincode encoding that follows.
     pub len: u64,
+    /// The learner incarnation that published it (random per learner process; 0 in a
+    /// run that allots nothing).
+    pub epoch: u64,
+    /// Entries of the allotment that follow the encoding ([`crate::codec::SHARE_BYTES`]
+    /// each, one per worker; 0: no allotment, every worker starts episodes at once).
+    pub shares: u32,
 }
 
 /// In front of a simulator request's commands and a response's reports: the dimensions
@@ -101,6 +138,9 @@ pub struct LearnerReport {
     pub refused: u64,
     /// Episodes whose (worker, index) had already arrived.
     pub duplicates: u64,
+    /// Allotted episodes of a replaced worker incarnation's unfinished share, written off
+    /// (arrived or not) so its replacement collects the share again.
+    pub written_off: u64,
     /// Seconds since the learner started.
     pub wall_s: f64,
     pub kind: ReportKind,
@@ -177,6 +217,9 @@ pub struct WorkerReport {
     /// Episodes started and not finished when the report was sent: what is lost if the
     /// worker pair is replaced now (a simulator fault, a kill).
     pub in_flight: u64,
+    /// Which start of the worker this is (0 first, 1 for its first replacement, …): the
+    /// learner hears of a replacement from its reports.
+    pub incarnation: u64,
 }
 
 impl Header for EpisodeHeader {

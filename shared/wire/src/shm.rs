@@ -62,7 +62,7 @@ pub fn need(limits: &Limits) -> u64 {
         (
             1,
             limits.snapshot_sizing(),
-            sample_bytes::<u8, SnapshotHeader>(limits.snapshot_bytes.max(1) as u128),
+            sample_bytes::<u8, SnapshotHeader>(limits.snapshot_sample_bytes().max(1) as u128),
         ),
         (
             workers,
@@ -247,8 +247,11 @@ mod tests {
             ports.push(Box::new(
                 services
                     .snapshots
-                    .sender(limits.snapshot_bytes)
+                    .sender(limits.snapshot_sample_bytes())
                     .expect("sender"),
+            ));
+            ports.push(Box::new(
+                services.worker_reports.receiver().expect("receiver"),
             ));
             ports.push(Box::new(
                 services.learner_reports.sender(1).expect("sender"),

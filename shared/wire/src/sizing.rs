@@ -45,6 +45,12 @@ impl Limits {
         EpisodeLayout::most_values(self.state_dim, self.action_dim, self.max_episode_steps)
     }
 
+    /// Bytes of the largest snapshot sample: the encoding and the allotment behind it.
+    pub fn snapshot_sample_bytes(&self) -> usize {
+        self.snapshot_bytes
+            .saturating_add(crate::codec::allotment_bytes(self.workers))
+    }
+
     /// The layout of one worker's simulator line.
     pub fn sim_layout(&self) -> SimLayout {
         SimLayout {
@@ -113,11 +119,12 @@ impl Limits {
         }
     }
 
-    /// The workers' counts: cumulative, so only the latest of each worker matters.
+    /// The workers' counts: cumulative, so only the latest of each worker matters. Read by
+    /// the launcher and by the learner (which hears a replaced worker from them).
     pub fn worker_report_sizing(&self) -> Sizing {
         Sizing {
             publishers: self.workers as usize,
-            subscribers: 2,
+            subscribers: 3,
             buffer: 16,
             borrowed: 2,
             history: 0,

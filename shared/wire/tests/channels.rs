@@ -75,6 +75,7 @@ fn episodes_and_snapshots_cross_and_the_run_leaves_no_files() {
                 run_id: run.0,
                 version: u64::from(version),
                 len: 4,
+                ..SnapshotHeader::default()
             };
             publisher.send_copy(header, &bytes).expect("send");
         }
@@ -92,6 +93,7 @@ fn episodes_and_snapshots_cross_and_the_run_leaves_no_files() {
             run_id: run.0 ^ 1,
             version: 7,
             len: 0,
+            ..SnapshotHeader::default()
         };
         publisher.send_copy(stray, &[]).expect("send");
         let refused = late
