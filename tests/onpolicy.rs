@@ -110,7 +110,10 @@ fn a_worker_killed_mid_share_has_the_share_written_off_and_the_run_finishes() {
 fn learned(preset: &str, out: &std::path::Path, args: &[&str]) -> Vec<f64> {
     let launch = Launch::start(preset, out, args);
     let (status, stderr) = launch.finish(WAIT);
-    assert!(status.success(), "gprl run {args:?} failed: {status}\n{stderr}");
+    assert!(
+        status.success(),
+        "gprl run {args:?} failed: {status}\n{stderr}"
+    );
     parameters(out)
 }
 
@@ -123,7 +126,11 @@ fn with_one_environment_per_worker_the_allotment_collects_what_the_inprocess_loo
              workers = 3\n[evaluation]\nepisodes = 1\n"
         );
         let preset = scratch.preset(algorithm, &text);
-        let single = learned(&preset, &scratch.path(&format!("{algorithm}-in")), &["--inprocess"]);
+        let single = learned(
+            &preset,
+            &scratch.path(&format!("{algorithm}-in")),
+            &["--inprocess"],
+        );
         // Not --deterministic: the workers run free within their shares.
         let out = scratch.path(&format!("{algorithm}-services"));
         let multi = learned(&preset, &out, &[]);

@@ -121,7 +121,10 @@ impl Tally {
     pub fn published_by_worker(&self, workers: u32) -> Vec<u64> {
         (0..workers)
             .map(|w| {
-                self.banked_published_by_worker.get(&w).copied().unwrap_or(0)
+                self.banked_published_by_worker
+                    .get(&w)
+                    .copied()
+                    .unwrap_or(0)
                     + self.workers.get(&w).map_or(0, |r| r.published)
             })
             .collect()

@@ -80,7 +80,9 @@ impl Allotment {
         *known = Some(incarnation);
         let w = worker as usize;
         match &mut self.batch {
-            Some(batch) if batch.shares[w].incarnation < incarnation && !batch.share_complete(w) => {
+            Some(batch)
+                if batch.shares[w].incarnation < incarnation && !batch.share_complete(w) =>
+            {
                 // The launcher starts a replacement only once its predecessor is dead, so
                 // the predecessor's share can never be completed.
                 batch.arrived[w].clear();
@@ -190,12 +192,20 @@ mod tests {
     fn the_batch_is_the_allotted_episodes_in_schedule_order_whatever_the_arrival() {
         let mut allotment = opened();
         // Arrivals out of order: worker 2 first, worker 0's second slot before its first.
-        allotment.admit(ticket(9, 0, 0), episode(2, 7, 0)).expect("fits");
-        allotment.admit(ticket(9, 0, 1), episode(0, 5, 0)).expect("fits");
+        allotment
+            .admit(ticket(9, 0, 0), episode(2, 7, 0))
+            .expect("fits");
+        allotment
+            .admit(ticket(9, 0, 1), episode(0, 5, 0))
+            .expect("fits");
         assert!(allotment.take_batch().is_none());
-        allotment.admit(ticket(9, 0, 0), episode(1, 3, 0)).expect("fits");
+        allotment
+            .admit(ticket(9, 0, 0), episode(1, 3, 0))
+            .expect("fits");
         assert!(allotment.take_batch().is_none());
-        allotment.admit(ticket(9, 0, 0), episode(0, 4, 0)).expect("fits");
+        allotment
+            .admit(ticket(9, 0, 0), episode(0, 4, 0))
+            .expect("fits");
         let batch = allotment.take_batch().expect("complete");
         let order: Vec<(u32, u64)> = batch.iter().map(|e| (e.worker, e.index)).collect();
         assert_eq!(order, vec![(1, 3), (0, 4), (0, 5), (2, 7)]);
@@ -216,33 +226,56 @@ mod tests {
         ] {
             assert!(allotment.admit(t, e).is_err());
         }
-        allotment.admit(ticket(9, 0, 0), episode(0, 1, 0)).expect("fits");
-        assert!(allotment.admit(ticket(9, 0, 0), episode(0, 2, 0)).is_err(), "slot taken");
+        allotment
+            .admit(ticket(9, 0, 0), episode(0, 1, 0))
+            .expect("fits");
+        assert!(
+            allotment.admit(ticket(9, 0, 0), episode(0, 2, 0)).is_err(),
+            "slot taken"
+        );
     }
 
     #[test]
     fn a_replaced_workers_unfinished_share_is_written_off_whole_and_given_to_its_successor() {
         let mut allotment = opened();
-        allotment.admit(ticket(9, 0, 0), episode(0, 1, 0)).expect("fits");
-        allotment.admit(ticket(9, 0, 0), episode(1, 1, 0)).expect("fits");
+        allotment
+            .admit(ticket(9, 0, 0), episode(0, 1, 0))
+            .expect("fits");
+        allotment
+            .admit(ticket(9, 0, 0), episode(1, 1, 0))
+            .expect("fits");
         // Worker 1's share is whole: its replacement changes nothing in this batch.
         assert_eq!(allotment.heard(1, 1), Heard::Nothing);
         // Worker 0 had one of two: both are written off, the share is its successor's.
         assert_eq!(allotment.heard(0, 1), Heard::Reallotted(2));
         assert_eq!(allotment.heard(0, 1), Heard::Nothing, "heard once");
         let shares = allotment.shares().expect("open");
-        assert_eq!(shares[0], Share { incarnation: 1, episodes: 2 });
+        assert_eq!(
+            shares[0],
+            Share {
+                incarnation: 1,
+                episodes: 2
+            }
+        );
         assert_eq!(shares[1].incarnation, 0);
         assert!(allotment.admit(ticket(9, 0, 1), episode(0, 2, 0)).is_err());
         for slot in 0..2 {
             allotment
-                .admit(ticket(9, 1, slot), episode(0, (1 << 32) + u64::from(slot), 0))
+                .admit(
+                    ticket(9, 1, slot),
+                    episode(0, (1 << 32) + u64::from(slot), 0),
+                )
                 .expect("the successor's");
         }
-        allotment.admit(ticket(9, 0, 0), episode(2, 1, 0)).expect("fits");
+        allotment
+            .admit(ticket(9, 0, 0), episode(2, 1, 0))
+            .expect("fits");
         assert_eq!(allotment.take_batch().map(|b| b.len()), Some(4));
         // The next version is allotted to the incarnations heard last.
         let next = allotment.open(1);
-        assert_eq!(next.iter().map(|s| s.incarnation).collect::<Vec<_>>(), vec![1, 1, 0]);
+        assert_eq!(
+            next.iter().map(|s| s.incarnation).collect::<Vec<_>>(),
+            vec![1, 1, 0]
+        );
     }
 }

@@ -262,8 +262,14 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
                     publish_report(&reports, &options, &stats, running, false)?;
                     continue;
                 }
-                let delivered =
-                    deliver_episode(&node, &episode_channel, &episodes, &finished, ticket, &options)?;
+                let delivered = deliver_episode(
+                    &node,
+                    &episode_channel,
+                    &episodes,
+                    &finished,
+                    ticket,
+                    &options,
+                )?;
                 if !delivered {
                     // A stop request came first: the episode is not delivered and not
                     // counted; stop cleanly.
@@ -740,9 +746,17 @@ mod tests {
             };
             shares
         };
-        assert_eq!(policy(1, 0, vec![]).share(&mine), None, "no allotment: no limit");
+        assert_eq!(
+            policy(1, 0, vec![]).share(&mine),
+            None,
+            "no allotment: no limit"
+        );
         assert_eq!(policy(1, 0, shares(0)).share(&mine), Some(2));
-        assert_eq!(policy(1, 0, shares(1)).share(&mine), Some(0), "a successor's");
+        assert_eq!(
+            policy(1, 0, shares(1)).share(&mine),
+            Some(0),
+            "a successor's"
+        );
         assert_eq!(policy(1, 0, shares(0)[..2].to_vec()).share(&mine), Some(0));
 
         let mut serving = Serving::default();

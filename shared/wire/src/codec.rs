@@ -421,6 +421,9 @@ mod tests {
             len: 6,
             ..SnapshotHeader::default()
         };
-        assert_eq!(split_snapshot_sample(&plain, b"policy").map(|s| s.1), Some(vec![]));
+        assert_eq!(
+            split_snapshot_sample(&plain, b"policy").map(|s| s.1),
+            Some(vec![])
+        );
     }
 }

@@ -5,9 +5,9 @@
 //! every process agrees on them, and they hold only numbers, so they can also be encoded
 //! for a network later.
 
+use gprl_rl::allotment::Ticket;
 use gprl_rl::driver::UpdateStats;
 use gprl_rl::evaluation::Evaluation;
-use gprl_rl::allotment::Ticket;
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::ports::{Header, Refusal};
