@@ -1,5 +1,6 @@
 //! On-policy collection across processes (`docs/design.md` §3.2), end to end with real
-//! processes: a version's batch is the episodes allotted with it, so a slow worker's
+//! processes: a version's batch is the episodes allotted with it, so a run without
+//! faults learns what the in-process loop learns, to the bit; a slow worker's
 //! episodes still make its share of every update (none is stale), and a worker killed
 //! mid-share has that share written off, counted and collected again by its
 //! replacement, and the run finishes. The `Launch` guard kills and reaps whatever is
@@ -118,7 +119,7 @@ fn learned(preset: &str, out: &std::path::Path, args: &[&str]) -> Vec<f64> {
 }
 
 #[test]
-fn with_one_environment_per_worker_the_allotment_collects_what_the_inprocess_loop_does() {
+fn without_faults_the_allotment_collects_what_the_inprocess_loop_does() {
     let scratch = Scratch::new("onpolicy-same");
     for algorithm in ["reinforce", "gp-reinforce"] {
         let text = format!(
@@ -131,11 +132,14 @@ fn with_one_environment_per_worker_the_allotment_collects_what_the_inprocess_loo
             &scratch.path(&format!("{algorithm}-in")),
             &["--inprocess"],
         );
-        // Not --deterministic: the workers run free within their shares.
-        let out = scratch.path(&format!("{algorithm}-services"));
-        let multi = learned(&preset, &out, &[]);
         assert!(!single.iter().all(|&p| p == 0.0), "nothing was learned");
-        assert_eq!(multi, single, "{algorithm}");
-        assert_eq!(count(&summary(&out), "stale_episodes"), 0);
+        // Not --deterministic: the workers run free within their shares; with several
+        // environments a share's episodes end in any order.
+        for envs in ["1", "3"] {
+            let out = scratch.path(&format!("{algorithm}-services-{envs}"));
+            let multi = learned(&preset, &out, &["--envs-per-worker", envs]);
+            assert_eq!(multi, single, "{algorithm}, {envs} environments per worker");
+            assert_eq!(count(&summary(&out), "stale_episodes"), 0);
+        }
     }
 }

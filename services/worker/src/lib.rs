@@ -393,7 +393,20 @@ fn start_episodes<L: Learner>(
     options: &WorkerOptions,
 ) -> Result<(), WorkerError> {
     let share = policy.share(options);
-    for slot in slots.iter_mut() {
+    // Lowest index first: a share is then the worker's next episodes in the order the
+    // simulator numbered them, the ones the schedule gives the version, however many
+    // environments finished in whatever order (docs/design.md §3.2).
+    let mut waiting: Vec<(u64, usize)> = slots
+        .iter()
+        .enumerate()
+        .filter_map(|(at, slot)| match slot {
+            Slot::Waiting(episode) => Some((episode.index, at)),
+            _ => None,
+        })
+        .collect();
+    waiting.sort_unstable();
+    for (_, at) in waiting {
+        let slot = &mut slots[at];
         let Slot::Waiting(episode) = slot else {
             continue;
         };
