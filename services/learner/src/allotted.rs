@@ -20,11 +20,24 @@ struct Batch {
     shares: Vec<Share>,
     /// Per worker, the arrived episodes of its share by slot.
     arrived: Vec<BTreeMap<u32, Episode>>,
+    /// Per worker, the slots of its share whose episode was refused (malformed).
+    refused: Vec<u32>,
 }
 
 impl Batch {
     fn share_complete(&self, worker: usize) -> bool {
-        self.arrived[worker].len() == self.shares[worker].episodes as usize
+        self.arrived[worker].len() + self.refused[worker] as usize
+            == self.shares[worker].episodes as usize
+    }
+
+    /// Whether `ticket` of worker `worker` names an open slot of the batch.
+    fn open_slot(&self, epoch: u64, worker: usize, version: u64, ticket: Ticket) -> bool {
+        ticket.epoch == epoch
+            && version == self.version
+            && self.shares.get(worker).is_some_and(|share| {
+                share.incarnation == ticket.incarnation && ticket.slot < share.episodes
+            })
+            && !self.arrived[worker].contains_key(&ticket.slot)
     }
 }
 
@@ -86,6 +99,7 @@ impl Allotment {
                 // The launcher starts a replacement only once its predecessor is dead, so
                 // the predecessor's share can never be completed.
                 batch.arrived[w].clear();
+                batch.refused[w] = 0;
                 batch.shares[w].incarnation = incarnation;
                 Heard::Reallotted(batch.shares[w].episodes)
             }
@@ -107,6 +121,7 @@ impl Allotment {
         self.batch = Some(Batch {
             version,
             arrived: vec![BTreeMap::new(); shares.len()],
+            refused: vec![0; shares.len()],
             shares: shares.clone(),
         });
         shares
@@ -124,17 +139,27 @@ impl Allotment {
             return Err(episode);
         };
         let w = episode.worker as usize;
-        let fits = ticket.epoch == self.epoch
-            && episode.policy_version == batch.version
-            && batch.shares.get(w).is_some_and(|share| {
-                share.incarnation == ticket.incarnation && ticket.slot < share.episodes
-            })
-            && !batch.arrived[w].contains_key(&ticket.slot);
-        if !fits {
+        if !batch.open_slot(self.epoch, w, episode.policy_version, ticket) {
             return Err(episode);
         }
         batch.arrived[w].insert(ticket.slot, episode);
         Ok(())
+    }
+
+    /// An episode of `worker` with `version` and `ticket` was refused (malformed: a
+    /// faulty simulator's NaN). If it held an open slot, its worker's share grows by one,
+    /// so the worker collects a replacement (publish the allotment again: `true`); the
+    /// batch stays E usable episodes.
+    pub fn refused(&mut self, worker: u32, version: u64, ticket: Ticket) -> bool {
+        let w = worker as usize;
+        match self.batch.as_mut() {
+            Some(batch) if batch.open_slot(self.epoch, w, version, ticket) => {
+                batch.refused[w] += 1;
+                batch.shares[w].episodes += 1;
+                true
+            }
+            _ => false,
+        }
     }
 
     /// The whole batch once every share has arrived, in the order of the episodes'
@@ -277,5 +302,29 @@ mod tests {
             next.iter().map(|s| s.incarnation).collect::<Vec<_>>(),
             vec![1, 1, 0]
         );
+    }
+
+    #[test]
+    fn a_refused_episodes_slot_is_collected_again_by_its_worker() {
+        let mut allotment = opened();
+        // Not of an open slot: nothing to redo.
+        assert!(!allotment.refused(0, 0, ticket(8, 0, 0)));
+        assert!(!allotment.refused(0, 1, ticket(9, 0, 0)));
+        assert!(allotment.refused(1, 0, ticket(9, 0, 0)));
+        assert_eq!(allotment.shares().expect("open")[1].episodes, 2);
+        allotment
+            .admit(ticket(9, 0, 0), episode(0, 1, 0))
+            .expect("fits");
+        allotment
+            .admit(ticket(9, 0, 1), episode(0, 2, 0))
+            .expect("fits");
+        allotment
+            .admit(ticket(9, 0, 0), episode(2, 1, 0))
+            .expect("fits");
+        assert!(allotment.take_batch().is_none(), "worker 1 owes one");
+        allotment
+            .admit(ticket(9, 0, 1), episode(1, 2, 0))
+            .expect("the new slot");
+        assert_eq!(allotment.take_batch().map(|b| b.len()), Some(4));
     }
 }

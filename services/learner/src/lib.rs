@@ -330,6 +330,7 @@ impl<F> Service<'_, F> {
         }
         episodes.drain_wakeups()?;
 
+        let mut reallotted = false;
         while let Some(arrival) = episodes.receive()? {
             self.counts.received += 1;
             let read = match &arrival {
@@ -351,19 +352,28 @@ impl<F> Service<'_, F> {
                         header.index, header.worker
                     );
                     self.counts.refused += 1;
+                    // Its slot cannot be filled: the worker collects another.
+                    if let (Queue::Allotted(allotment), Some(_)) = (&mut self.queue, &self.finished)
+                    {
+                        reallotted |= allotment.refused(
+                            header.worker,
+                            header.policy_version,
+                            header.ticket(),
+                        );
+                    }
                 }
             }
         }
         // After the episodes: a replacement reports only once its predecessor is dead, so
         // everything the predecessor sent is counted before its share is written off.
-        self.hear_workers()?;
+        self.hear_workers(reallotted)?;
         Ok(true)
     }
 
     /// Read the workers' reports: a worker heard as a new incarnation takes over its
-    /// predecessor's unfinished share, which is then published again.
-    fn hear_workers(&mut self) -> Result<(), LearnerError> {
-        let mut reallotted = false;
+    /// predecessor's unfinished share. The allotment is published again when it changed
+    /// (`reallotted`: already, for a refused episode's slot).
+    fn hear_workers(&mut self, mut reallotted: bool) -> Result<(), LearnerError> {
         while let Some(arrival) = self.worker_reports.receive()? {
             let Ok(sample) = arrival else {
                 continue; // another run's: the launcher logs those
