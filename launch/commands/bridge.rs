@@ -95,7 +95,7 @@ pub fn run(args: BridgeArgs) -> Result<()> {
                 host: args.host,
                 connect: endpoint(&args.connect)?,
                 credentials: credentials(args.auth.as_deref(), false)?,
-                snapshot_bytes: limits.snapshot_bytes,
+                snapshot_bytes: limits.snapshot_sample_bytes(),
             };
             bridge.run(&node)?;
             Ok(())

@@ -197,6 +197,7 @@ impl Hosts {
                     run_id: learner_run.0,
                     version: 1,
                     len: snapshot.len() as u64,
+                    ..SnapshotHeader::default()
                 },
                 &snapshot,
             )?;

@@ -31,6 +31,11 @@ const FAULT_WINDOW: Duration = Duration::from_secs(10);
 /// numbers them).
 const EPISODE_RANGE_BITS: u32 = 32;
 
+/// Which start of its worker slot a simulator numbering from `first_episode` belongs to.
+pub fn incarnation_of(first_episode: u64) -> u64 {
+    first_episode >> EPISODE_RANGE_BITS
+}
+
 /// What a child process is to the run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Role {

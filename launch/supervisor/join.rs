@@ -21,7 +21,7 @@ use gprl_bridge::joining::{Membership, RunEnd};
 use gprl_bridge::BridgeError;
 use gprl_wire::{run as wire_run, RunId, RunServices, ServiceNames};
 
-use super::fleet::{Role, GRACE};
+use super::fleet::{incarnation_of, Role, GRACE};
 use super::run::{limits_of, RUN_ID_FILE};
 use super::{Children, ServiceArgs};
 use crate::commands::bridge::{credentials, endpoint};
@@ -154,7 +154,12 @@ fn supervise(
         let mut sim_args = which.clone();
         sim_args.extend(["--first-episode".into(), first_episode.to_string()]);
         children.spawn(Role::Simulator(worker), "sim", &service, &sim_args)?;
-        children.spawn(Role::Worker(worker), "worker", &service, &which)?;
+        // The learner host numbers a slot's joins in the episode range it gives it: a
+        // rejoined slot is a new incarnation, whose share replaces its predecessor's
+        // (docs/design.md §3.2).
+        let mut worker_args = which;
+        worker_args.extend(["--incarnation".into(), incarnation_of(first_episode).to_string()]);
+        children.spawn(Role::Worker(worker), "worker", &service, &worker_args)?;
     }
     let end = loop {
         if let Some(end) = watch.ended()? {

@@ -6,16 +6,20 @@
 //! `#[repr(C)]` structs; the values of an episode go as they lie in shared memory. A
 //! message that is short, long, or of another format is refused, never half-read.
 
+use gprl_wire::codec::allotment_bytes;
 use gprl_wire::messages::{EpisodeHeader, SnapshotHeader, WorkerReport};
 use serde::{Deserialize, Serialize};
 
 use crate::BridgeError;
 
 /// The layout of the network messages; bumped when it changes.
-pub const NETWORK_FORMAT: u32 = 1;
+pub const NETWORK_FORMAT: u32 = 2;
 
 const EPISODE_TAG: u32 = 0x4550_4953; // "EPIS"
 const SNAPSHOT_TAG: u32 = 0x534e_4150; // "SNAP"
+
+/// Bytes in front of an episode's values: tag, format numbers and the header's fields.
+const EPISODE_HEADER_BYTES: usize = 101;
 
 /// An episode's header fields and values, as one network message.
 pub fn encode_episode(header: &EpisodeHeader, values: &[f64]) -> Vec<u8> {
@@ -33,8 +37,11 @@ pub fn encode_episode(header: &EpisodeHeader, values: &[f64]) -> Vec<u8> {
         total_return,
         env_seed,
         terminated,
+        epoch,
+        incarnation,
+        slot,
     } = *header;
-    let mut out = Vec::with_capacity(80 + 8 * values.len());
+    let mut out = Vec::with_capacity(EPISODE_HEADER_BYTES + 8 * values.len());
     put_u32(&mut out, EPISODE_TAG);
     put_u32(&mut out, NETWORK_FORMAT);
     put_u32(&mut out, format);
@@ -48,6 +55,9 @@ pub fn encode_episode(header: &EpisodeHeader, values: &[f64]) -> Vec<u8> {
     put_u64(&mut out, total_return.to_bits());
     put_u64(&mut out, env_seed);
     out.push(terminated);
+    put_u64(&mut out, epoch);
+    put_u64(&mut out, incarnation);
+    put_u32(&mut out, slot);
     put_u64(&mut out, values.len() as u64);
     for value in values {
         put_u64(&mut out, value.to_bits());
@@ -72,6 +82,9 @@ pub fn decode_episode(bytes: &[u8]) -> Result<(EpisodeHeader, Vec<f64>), BridgeE
         total_return: f64::from_bits(reader.u64()?),
         env_seed: reader.u64()?,
         terminated: reader.u8()?,
+        epoch: reader.u64()?,
+        incarnation: reader.u64()?,
+        slot: reader.u32()?,
     };
     let count = reader.u64()?;
     let left = reader.remaining() as u64;
@@ -84,19 +97,30 @@ pub fn decode_episode(bytes: &[u8]) -> Result<(EpisodeHeader, Vec<f64>), BridgeE
     Ok((header, values))
 }
 
-/// A snapshot's header and its bytes, as one network message.
+/// A snapshot's header and its sample's bytes (the encoding, then the allotment), as one
+/// network message.
 pub fn encode_snapshot(header: &SnapshotHeader, bytes: &[u8]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(40 + bytes.len());
+    let SnapshotHeader {
+        run_id,
+        version,
+        len,
+        epoch,
+        shares,
+    } = *header;
+    let mut out = Vec::with_capacity(44 + bytes.len());
     put_u32(&mut out, SNAPSHOT_TAG);
     put_u32(&mut out, NETWORK_FORMAT);
-    put_u64(&mut out, header.run_id);
-    put_u64(&mut out, header.version);
-    put_u64(&mut out, header.len);
+    put_u64(&mut out, run_id);
+    put_u64(&mut out, version);
+    put_u64(&mut out, len);
+    put_u64(&mut out, epoch);
+    put_u32(&mut out, shares);
     out.extend_from_slice(bytes);
     out
 }
 
-/// The snapshot in `message`: its header and its bytes, whose length must be the header's.
+/// The snapshot in `message`: its header and its sample's bytes, as many as the header
+/// says (the encoding's length and the allotment's entries).
 pub fn decode_snapshot(message: &[u8]) -> Result<(SnapshotHeader, &[u8]), BridgeError> {
     let mut reader = Reader::new(message, "snapshot");
     reader.expect_tag(SNAPSHOT_TAG)?;
@@ -104,12 +128,20 @@ pub fn decode_snapshot(message: &[u8]) -> Result<(SnapshotHeader, &[u8]), Bridge
         run_id: reader.u64()?,
         version: reader.u64()?,
         len: reader.u64()?,
+        epoch: reader.u64()?,
+        shares: reader.u32()?,
     };
     let rest = reader.rest();
-    if rest.len() as u64 != header.len {
+    let expected = header.len.checked_add(allotment_bytes(header.shares) as u64);
+    if expected != Some(rest.len() as u64) {
         return Err(BridgeError::Malformed {
             what: "snapshot",
-            detail: format!("header says {} bytes, {} follow", header.len, rest.len()),
+            detail: format!(
+                "header says {} bytes and {} allotment entries, {} bytes follow",
+                header.len,
+                header.shares,
+                rest.len()
+            ),
         });
     }
     Ok((header, rest))
@@ -156,6 +188,8 @@ pub struct WorkerCounts {
     pub env_steps: u64,
     pub discarded: u64,
     pub in_flight: u64,
+    /// Which start of the worker sent it: the learner hears of a replacement from it.
+    pub incarnation: u64,
 }
 
 impl From<&WorkerReport> for WorkerCounts {
@@ -167,6 +201,7 @@ impl From<&WorkerReport> for WorkerCounts {
             env_steps: report.env_steps,
             discarded: report.discarded,
             in_flight: report.in_flight,
+            incarnation: report.incarnation,
         }
     }
 }
@@ -180,6 +215,7 @@ impl From<&WorkerCounts> for WorkerReport {
             env_steps: counts.env_steps,
             discarded: counts.discarded,
             in_flight: counts.in_flight,
+            incarnation: counts.incarnation,
         }
     }
 }
@@ -300,7 +336,7 @@ mod tests {
 
     fn episode() -> (EpisodeHeader, Vec<f64>) {
         let header = EpisodeHeader {
-            format: 2,
+            format: gprl_wire::messages::EPISODE_FORMAT,
             run_id: 0xdead_beef_0123_4567,
             worker: 3,
             state_dim: 2,
@@ -311,6 +347,9 @@ mod tests {
             total_return: -2.0,
             env_seed: 99,
             terminated: 1,
+            epoch: 0x0bad_cafe,
+            incarnation: 2,
+            slot: 5,
         };
         let values = vec![-0.5, 0.0, -0.49, 0.01, -0.47, 0.02, 2.0, 0.0, -1.0, -1.0];
         (header, values)
@@ -321,8 +360,8 @@ mod tests {
         let (header, mut values) = episode();
         values[3] = f64::from_bits(0x3ff0_0000_0000_0001); // one ulp above 1
         let bytes = encode_episode(&header, &values);
-        // The size docs/bridge.md plans with: an 81-byte header, then 8 bytes a value.
-        assert_eq!(bytes.len(), 81 + 8 * values.len());
+        // The size docs/bridge.md plans with: a 101-byte header, then 8 bytes a value.
+        assert_eq!(bytes.len(), EPISODE_HEADER_BYTES + 8 * values.len());
         let (back, back_values) = decode_episode(&bytes).unwrap();
         assert_eq!(back, header);
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
@@ -350,11 +389,16 @@ mod tests {
             run_id: 7,
             version: 4,
             len: 5,
+            epoch: 9,
+            shares: 1,
         };
-        let bytes = encode_snapshot(&header, &[1, 2, 3, 4, 5]);
+        let sample: Vec<u8> = (1..=5 + allotment_bytes(1) as u8).collect();
+        let bytes = encode_snapshot(&header, &sample);
         let (back, payload) = decode_snapshot(&bytes).unwrap();
-        assert_eq!((back, payload), (header, &[1u8, 2, 3, 4, 5][..]));
+        assert_eq!((back, payload), (header, &sample[..]));
         assert!(decode_snapshot(&bytes[..bytes.len() - 1]).is_err());
+        let no_allotment = SnapshotHeader { shares: 0, ..header };
+        assert!(decode_snapshot(&encode_snapshot(&no_allotment, &sample)).is_err());
         assert!(decode_episode(&bytes).is_err(), "a snapshot is no episode");
     }
 

@@ -430,6 +430,7 @@ fn plus(banked: &WorkerCounts, current: &WorkerCounts) -> WorkerCounts {
         env_steps: banked.env_steps + current.env_steps,
         discarded: banked.discarded + current.discarded,
         in_flight: current.in_flight,
+        incarnation: current.incarnation,
     }
 }
 
