@@ -1,6 +1,7 @@
 //! What every run leaves behind in its output directory: `config.toml` (fully resolved),
-//! `metrics.csv` (one row per update), `summary.json` and `parameters.json` (every learned
-//! number, for comparing runs that must learn the same).
+//! `metrics.csv` (one row per update), `summary.json` (also for a run a signal stopped:
+//! its `status` says so) and `parameters.json` (every learned number, for comparing runs
+//! that must learn the same; a finished run's only).
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{BufWriter, Write};
@@ -11,6 +12,7 @@ use anyhow::{Context, Result};
 use gprl_rl::driver::UpdateStats;
 use gprl_rl::evaluation::Evaluation;
 use gprl_rl::solved::SolvedCriterion;
+use gprl_wire::checkpoint;
 use serde::Serialize;
 
 use crate::config::RunConfig;
@@ -44,6 +46,11 @@ pub struct RunOutput {
 /// `summary.json`: the run's outcome in one object.
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
+    /// `finished` (the target reached) or `stopped` (a signal stopped the run first:
+    /// `stopped` says how, and `gprl run --resume DIR` continues it).
+    pub status: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stopped: Option<Stopped>,
     pub preset: String,
     pub env: String,
     pub algorithm: String,
@@ -72,6 +79,9 @@ pub struct Summary {
     /// Episodes that were published but never learned from: refused at a boundary
     /// (malformed, non-finite, foreign run) or lost with a killed learner.
     pub dropped_episodes: u64,
+    /// Episodes the learner refused as they arrived (malformed, non-finite, of another run
+    /// or layout), counted in `dropped_episodes` too; services only.
+    pub refused_episodes: u64,
     /// Worker pairs (a worker and its simulator) restarted because the worker died, and
     /// because the simulator died: a pair is always replaced whole.
     pub worker_restarts: u64,
@@ -107,6 +117,39 @@ pub struct Summary {
     solved_criterion: Option<SolvedCriterion>,
 }
 
+/// How a run that did not reach its target was stopped.
+#[derive(Clone, Debug, Serialize)]
+pub struct Stopped {
+    /// `SIGINT`, `SIGTERM` or `SIGHUP`.
+    pub signal: &'static str,
+    /// The update the checkpoint holds (null: none was written), where `gprl run
+    /// --resume DIR` continues.
+    pub checkpoint_update: Option<u64>,
+}
+
+/// The counters of a run stopped before its first update.
+pub fn no_updates(basis_size: usize) -> UpdateStats {
+    UpdateStats {
+        updates: 0,
+        episodes: 0,
+        env_steps: 0,
+        mean_return: 0.0,
+        mean_steps: 0.0,
+        basis_size,
+    }
+}
+
+/// The `summary.json` in `dir` of a run that reached its target: `None` when there is
+/// none, it does not parse (half-written), or it says the run was stopped.
+pub fn finished_summary(dir: &Path) -> Option<serde_json::Value> {
+    let text = fs::read_to_string(dir.join("summary.json")).ok()?;
+    let summary: serde_json::Value = serde_json::from_str(&text).ok()?;
+    let stopped = summary
+        .get("status")
+        .is_some_and(|status| status == "stopped");
+    (summary.is_object() && !stopped).then_some(summary)
+}
+
 impl Summary {
     /// The summary of a finished run; the fault counters start at zero.
     pub fn new(
@@ -117,6 +160,8 @@ impl Summary {
         wall_s: f64,
     ) -> Self {
         Self {
+            status: "finished",
+            stopped: None,
             preset: config.preset.clone(),
             env: config.run.env.clone(),
             algorithm: config.run.algorithm.clone(),
@@ -138,6 +183,7 @@ impl Summary {
             basis_size: last.basis_size,
             stale_episodes: 0,
             dropped_episodes: 0,
+            refused_episodes: 0,
             worker_restarts: 0,
             simulator_restarts: 0,
             learner_restarts: 0,
@@ -262,6 +308,33 @@ impl RunOutput {
             &self.dir.join("parameters.json"),
             serde_json::to_string(parameters)? + "\n",
         )
+    }
+
+    /// Write the `summary.json` of a run that `signal` stopped before its target: what it
+    /// did so far, `status` `stopped`, and the update its checkpoint holds.
+    /// `parameters.json` is a finished run's; one left from an earlier segment goes.
+    pub fn finish_stopped(mut self, mut summary: Summary, signal: &'static str) -> Result<Summary> {
+        self.metrics.flush().context("write metrics.csv")?;
+        summary.status = "stopped";
+        summary.stopped = Some(Stopped {
+            signal,
+            checkpoint_update: checkpoint::load_counters(&self.checkpoint_path())
+                .ok()
+                .map(|counters| counters.stats.updates),
+        });
+        let parameters = self.dir.join("parameters.json");
+        match fs::remove_file(&parameters) {
+            Ok(()) => {}
+            Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
+            Err(err) => {
+                return Err(err).with_context(|| format!("remove {}", parameters.display()))
+            }
+        }
+        write_file(
+            &self.dir.join("summary.json"),
+            serde_json::to_string_pretty(&summary)? + "\n",
+        )?;
+        Ok(summary)
     }
 }
 

@@ -1,8 +1,10 @@
 //! Hostile input at the launcher's boundaries, with the real binary: sizes over their
 //! ceiling (refused with exit 2 before anything is allocated, under a memory limit), an
 //! output directory that holds a run or cannot be written, a file size limit reached
-//! mid-run, SIGHUP, the file modes of a run, and stray processes that open a run's
-//! services with the wrong types or another run's id.
+//! mid-run, SIGHUP, SIGINT and SIGTERM to a run with services and to one in process (a
+//! stopped run's summary says so), the file modes of a run, stray processes that open a
+//! run's services with the wrong types or another run's id, and one that publishes
+//! malformed episodes.
 
 mod common;
 
@@ -12,10 +14,12 @@ use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use gprl_wire::messages::{EpisodeHeader, SnapshotHeader};
+use gprl_rl::Shapes;
+use gprl_wire::codec;
+use gprl_wire::messages::{EpisodeHeader, SnapshotHeader, EPISODE_FORMAT};
 use gprl_wire::ports::Line;
 use gprl_wire::run::leftover_files;
-use gprl_wire::{Channel, Limits, RunId};
+use gprl_wire::{Channel, Limits, RunId, ServiceNames};
 use iceoryx2::prelude::ServiceName;
 
 use common::*;
@@ -346,15 +350,17 @@ fn sighup_stops_the_run_like_sigterm_with_a_checkpoint_and_nothing_left_behind()
         Vec::<libc::pid_t>::new()
     );
     assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
-    // The learner checkpointed as it stopped: the run can be resumed from where it was.
-    let kept =
-        gprl_wire::checkpoint::load_counters(&out.join("checkpoint.bin")).expect("a checkpoint");
-    let rows = metric_steps(&out).len() as u64;
-    assert!(
-        kept.stats.updates >= rows.min(2),
-        "{:?} vs {rows} rows",
-        kept.stats
+    assert_stopped_with_checkpoint(&out, "SIGHUP");
+    // The services stopped in order: every episode a worker published reached the
+    // learner and is counted, as at a finished run's end.
+    let summary = summary(&out);
+    assert!(count(&summary, "episodes_published") > 0, "{summary}");
+    assert_eq!(
+        count(&summary, "episodes_received"),
+        count(&summary, "episodes_published"),
+        "{summary}"
     );
+    assert_eq!(count(&summary, "lost_episodes"), 0, "{summary}");
 
     // Started the way `nohup` starts it (SIGHUP ignored), a run lives through a SIGHUP.
     let out = scratch.path("nohup");
@@ -400,10 +406,97 @@ fn sighup_stops_the_run_like_sigterm_with_a_checkpoint_and_nothing_left_behind()
     launch.signal(libc::SIGINT);
     let (status, stderr) = launch.finish(Duration::from_secs(10));
     assert!(
-        stderr.contains("interrupted (SIGINT or SIGTERM)"),
+        stderr.contains("interrupted (SIGINT)"),
         "{status}: {stderr}"
     );
     assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
+    assert_stopped_with_checkpoint(&out, "SIGINT");
+}
+
+/// `out` holds a run that `signal` stopped: its summary says so and has the counters of
+/// the last update in `metrics.csv`, which its checkpoint holds too (so `--resume`
+/// continues from there); no `parameters.json` (a finished run's).
+fn assert_stopped_with_checkpoint(out: &Path, signal: &str) {
+    let summary = summary(out);
+    assert_eq!(summary["status"], "stopped", "{summary}");
+    assert_eq!(summary["stopped"]["signal"], signal, "{summary}");
+    let kept =
+        gprl_wire::checkpoint::load_counters(&out.join("checkpoint.bin")).expect("a checkpoint");
+    let rows = metric_steps(out);
+    assert!(rows.len() >= 3, "{rows:?}");
+    assert_eq!(rows.last().copied(), Some(kept.stats.updates), "{summary}");
+    assert_eq!(count(&summary, "gradient_steps"), kept.stats.updates);
+    assert_eq!(
+        count(&summary["stopped"], "checkpoint_update"),
+        kept.stats.updates
+    );
+    assert_eq!(count(&summary, "episodes"), kept.stats.episodes);
+    assert!(summary["eval_mean_return"].is_null(), "{summary}");
+    assert!(!out.join("parameters.json").exists());
+}
+
+#[test]
+fn an_inprocess_run_stops_on_each_signal_with_a_checkpoint_and_a_stopped_summary() {
+    let scratch = Scratch::new("inprocess-signals");
+    let preset = scratch.preset("pole", POLE);
+    for (signal, name) in [
+        (libc::SIGHUP, "SIGHUP"),
+        (libc::SIGINT, "SIGINT"),
+        (libc::SIGTERM, "SIGTERM"),
+    ] {
+        let out = scratch.path(name);
+        let mut command = Command::new(GPRL);
+        command
+            .args(["run", &preset, "--inprocess", "--steps", "1000000", "--out"])
+            .arg(&out)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        // A test binary started in the background by a non-interactive shell inherits
+        // SIGINT ignored; a user's run in a terminal takes the default.
+        // SAFETY: signal is async-signal-safe; it sets the child's disposition only.
+        unsafe {
+            command.pre_exec(|| {
+                libc::signal(libc::SIGINT, libc::SIG_DFL);
+                Ok(())
+            });
+        }
+        let launch = Launch {
+            child: command.spawn().expect("start gprl"),
+            out: out.clone(),
+        };
+        wait_for_rows(&out, 3, Duration::from_secs(60));
+        launch.signal(signal);
+        let (status, stderr) = launch.finish(Duration::from_secs(10));
+        assert_eq!(status.code(), Some(1), "{name}: {stderr}");
+        assert!(
+            stderr.contains(&format!("interrupted ({name})")) && stderr.contains("--resume"),
+            "{name}: {stderr}"
+        );
+        assert_stopped_with_checkpoint(&out, name);
+    }
+    // A stopped run continues from its checkpoint, and then its summary is a finished one.
+    let out = scratch.path("SIGTERM");
+    let kept = metric_steps(&out).len() as u64;
+    let target = (kept + 2).to_string();
+    let out_text = out.to_string_lossy().into_owned();
+    let resumed = gprl(
+        &[
+            "run",
+            "--resume",
+            &out_text,
+            "--inprocess",
+            "--steps",
+            &target,
+        ],
+        None,
+    );
+    assert!(resumed.status.success(), "{}", stderr(&resumed));
+    let summary = summary(&out);
+    assert_eq!(summary["status"], "finished", "{summary}");
+    assert!(summary.get("stopped").is_none(), "{summary}");
+    assert_eq!(count(&summary, "gradient_steps"), kept + 2);
+    assert_eq!(metric_steps(&out), (1..=kept + 2).collect::<Vec<_>>());
+    assert!(out.join("parameters.json").is_file());
 }
 
 #[test]
@@ -462,5 +555,184 @@ fn stray_processes_with_the_wrong_types_or_another_runs_id_are_refused_and_the_r
     assert_eq!(count(&summary, "gradient_steps"), 400);
     assert_eq!(count(&summary, "lost_episodes"), 0, "{summary}");
     assert_eq!(count(&summary, "dropped_episodes"), 0, "{summary}");
+    assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
+}
+
+/// Episodes as a buggy or hostile process of the same user could publish them on a run
+/// of [`POLE`] (2-D states, 1-D actions): each differs from a well-formed episode in one
+/// way, and each is refused by the learner (`codec::read_episode_for` or the receiver's
+/// run and format check).
+fn hostile_episodes(run: RunId) -> Vec<(&'static str, EpisodeHeader, Vec<f64>)> {
+    let header = EpisodeHeader {
+        format: EPISODE_FORMAT,
+        run_id: run.0,
+        worker: 0,
+        state_dim: 2,
+        action_dim: 1,
+        // Far above any index a worker of the run reaches.
+        index: 1 << 50,
+        policy_version: 0,
+        len: 2,
+        total_return: -2.0,
+        env_seed: 0,
+        terminated: 1,
+    };
+    // Three states, two actions, two rewards.
+    let values = vec![0.1, 0.0, 0.2, 0.1, 0.3, 0.2, 1.0, -1.0, -1.0, -1.0];
+    let with = |at: usize, value: f64| {
+        let mut changed = values.clone();
+        changed[at] = value;
+        changed
+    };
+    let shapes = Shapes {
+        state_dim: 2,
+        action_dim: 1,
+    };
+    assert!(
+        codec::read_episode_for(&header, &values, shapes).is_ok(),
+        "the episode they are made from is well-formed"
+    );
+    vec![
+        (
+            "more steps than values",
+            EpisodeHeader { len: 3, ..header },
+            values.clone(),
+        ),
+        (
+            "fewer steps than values",
+            EpisodeHeader { len: 1, ..header },
+            values.clone(),
+        ),
+        (
+            "a length that overflows",
+            EpisodeHeader {
+                len: u64::MAX,
+                ..header
+            },
+            values.clone(),
+        ),
+        ("no steps", EpisodeHeader { len: 0, ..header }, Vec::new()),
+        ("a NaN reward", header, with(8, f64::NAN)),
+        ("an infinite state", header, with(2, f64::INFINITY)),
+        ("a NaN action", header, with(6, f64::NAN)),
+        (
+            "a wrong return",
+            EpisodeHeader {
+                total_return: 5.0,
+                ..header
+            },
+            values.clone(),
+        ),
+        (
+            "a NaN return",
+            EpisodeHeader {
+                total_return: f64::NAN,
+                ..header
+            },
+            values.clone(),
+        ),
+        (
+            "another state dimension",
+            EpisodeHeader {
+                state_dim: 7,
+                ..header
+            },
+            values.clone(),
+        ),
+        (
+            "no action dimension",
+            EpisodeHeader {
+                action_dim: 0,
+                ..header
+            },
+            values.clone(),
+        ),
+        (
+            "a huge state dimension",
+            EpisodeHeader {
+                state_dim: u32::MAX,
+                ..header
+            },
+            values.clone(),
+        ),
+        (
+            "another run",
+            EpisodeHeader {
+                run_id: run.0 ^ 1,
+                ..header
+            },
+            values.clone(),
+        ),
+        (
+            "another layout",
+            EpisodeHeader {
+                format: EPISODE_FORMAT + 1,
+                ..header
+            },
+            values.clone(),
+        ),
+    ]
+}
+
+#[test]
+fn malformed_episodes_from_a_stray_publisher_are_refused_and_counted_and_the_run_completes() {
+    let scratch = Scratch::new("hostile-episodes");
+    let preset = scratch.preset("pole", POLE);
+    let out = scratch.path("run");
+    // The stray needs a publisher place: every one of a real run is a worker's.
+    let launch = Launch::start_with_env(
+        &preset,
+        &out,
+        &["--workers", "2", "--steps", "1000"],
+        &[("GPRL_FAULT_SPARE_EPISODE_PUBLISHER", "1")],
+    );
+    let run = launch.run_id(Duration::from_secs(30));
+    wait_for_rows(&out, 3, Duration::from_secs(60));
+    let hostile = hostile_episodes(run);
+    {
+        let node = gprl_wire::run::node(run, "stray").expect("a node in the run's domain");
+        let line = ServiceNames::new(run)
+            .episodes()
+            .expect("the episodes' name");
+        let channel = Channel::open(&node, line).expect("the right types open");
+        let sender = channel.sender(64).expect("the spare publisher place");
+        for (what, header, values) in &hostile {
+            let reached = sender.send_copy(*header, values).expect(what);
+            assert_eq!(reached, 1, "{what}: the learner is the one receiver");
+        }
+    }
+    let (status, stderr) = launch.finish(Duration::from_secs(180));
+    assert!(status.success(), "{stderr}");
+    let summary = summary(&out);
+    let sent = hostile.len() as u64;
+    // The learner refused every one, said why on the run's stderr, and went on learning.
+    assert_eq!(count(&summary, "gradient_steps"), 1000, "{summary}");
+    assert_eq!(count(&summary, "refused_episodes"), sent, "{summary}");
+    assert_eq!(count(&summary, "dropped_episodes"), sent, "{summary}");
+    assert_eq!(count(&summary, "lost_episodes"), 0, "{summary}");
+    assert_eq!(
+        count(&summary, "episodes_received"),
+        count(&summary, "episodes_published") + sent,
+        "{summary}"
+    );
+    let refusals: Vec<&str> = stderr
+        .lines()
+        .filter(|line| line.contains("refused episode"))
+        .collect();
+    assert_eq!(refusals.len() as u64, sent, "{stderr}");
+    for reason in [
+        "belongs to run",
+        "format",
+        "non-finite",
+        "disagrees",
+        "components",
+    ] {
+        assert!(
+            refusals.iter().any(|line| line.contains(reason)),
+            "no refusal says `{reason}`: {refusals:#?}"
+        );
+    }
+    let parameters = parameters(&out);
+    assert!(parameters.iter().all(|p| p.is_finite()), "{parameters:?}");
     assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
 }

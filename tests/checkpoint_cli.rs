@@ -306,3 +306,103 @@ fn a_checkpoint_write_that_fails_keeps_the_previous_good_checkpoint() {
     run_to_completion(&preset, &whole, &["--episodes", "16"]);
     assert_eq!(parameters(&out), parameters(&whole));
 }
+
+#[test]
+fn a_resume_that_would_change_the_learner_is_refused_naming_the_key() {
+    let scratch = Scratch::new("ckpt-resume-set");
+    let preset = scratch.preset("tabular", TABULAR);
+    let out = scratch.path("run");
+    run_to_completion(&preset, &out, &["--episodes", "8"]);
+    let before = contents(&out);
+    // The checkpoint's learner was built with the run's algorithm and environment
+    // configuration: a resume cannot change them, by `--set` or by `--config`.
+    let config = scratch.path("other.toml");
+    std::fs::write(&config, "[env]\nmax_steps = 300\n").expect("write config");
+    for (extra, key) in [
+        (
+            &["--set", "algorithm.learning_rate=0.9"][..],
+            "`algorithm.learning_rate`",
+        ),
+        (
+            &["--set", "algorithm.epsilon=0.5"][..],
+            "`algorithm.epsilon`",
+        ),
+        (&["--config", utf8(&config)][..], "`env.max_steps`"),
+    ] {
+        let output = resume(&out, &[&["--episodes", "16"][..], extra].concat());
+        let message = stderr(&output);
+        assert_eq!(output.status.code(), Some(2), "{extra:?}: {message}");
+        assert!(
+            message.contains(key) && message.contains("cannot change when a run is resumed"),
+            "{extra:?}: {message}"
+        );
+        assert_eq!(message.trim().lines().count(), 1, "one line: {message}");
+        assert!(
+            contents(&out) == before,
+            "{extra:?} changed the run's files"
+        );
+    }
+    // The target and the evaluation may change.
+    let output = resume(
+        &out,
+        &["--episodes", "12", "--set", "evaluation.episodes=3"],
+    );
+    assert!(output.status.success(), "{}", stderr(&output));
+    let summary = common::summary(&out);
+    assert_eq!(summary["episodes"], 12);
+    assert_eq!(summary["eval_episodes"], 3);
+}
+
+/// `gprl value-map` on the run in `dir`: a small grid, one trajectory.
+fn value_map(dir: &Path) -> Output {
+    gprl(&["value-map", utf8(dir), "--grid", "4", "--trajectories", "1"])
+}
+
+#[test]
+fn value_map_refuses_a_hostile_checkpoint_with_one_line_and_exit_2() {
+    use gprl_rl::algorithms::gp_q::GpQ;
+    let scratch = Scratch::new("ckpt-value-map");
+    let preset = scratch.preset("gp-q", GP_Q);
+    let out = scratch.path("run");
+    run_to_completion(&preset, &out, &["--episodes", "3"]);
+    let file = out.join("checkpoint.bin");
+    let good = std::fs::read(&file).expect("checkpoint");
+    let drawn = value_map(&out);
+    assert!(drawn.status.success(), "{}", stderr(&drawn));
+
+    // A body that decodes, with a valid CRC, whose counters disagree with its learner.
+    let mut state: LearnerCheckpoint<GpQ> = checkpoint::load(&file).expect("a good checkpoint");
+    state.stats.basis_size += 1;
+    std::fs::write(&file, checkpoint::encode(&state).expect("encode")).expect("write");
+    let refused = value_map(&out);
+    let message = stderr(&refused);
+    assert_eq!(refused.status.code(), Some(2), "{message}");
+    assert!(
+        message.contains(utf8(&file)) && message.contains("holds an invalid learner"),
+        "{message}"
+    );
+    assert_eq!(message.trim().lines().count(), 1, "one line: {message}");
+
+    // Bytes of the body changed and the CRC made valid again, as a hostile file would
+    // be: drawn, or refused with one line and exit 2; never a panic or an abort.
+    let body = &good[checkpoint::HEADER_LEN..];
+    let mut invalid = 0;
+    for position in (0..body.len()).step_by(body.len() / 30 + 1) {
+        for byte in [0x00, 0xff] {
+            let mut changed = body.to_vec();
+            changed[position] = byte;
+            std::fs::write(&file, checkpoint::frame(&changed)).expect("write");
+            let output = value_map(&out);
+            let message = stderr(&output);
+            match output.status.code() {
+                Some(0) => {}
+                Some(2) => {
+                    assert_eq!(message.trim().lines().count(), 1, "{position}: {message}");
+                    invalid += usize::from(message.contains("holds an invalid learner"));
+                }
+                _ => panic!("byte {position} = {byte:#x}: {}: {message}", output.status),
+            }
+        }
+    }
+    assert!(invalid > 0, "no changed body reached the learner's checks");
+}

@@ -1,6 +1,7 @@
-//! `gprl sweep` with the real binary: a finished sweep run again does no work, and a
-//! sweep interrupted by Ctrl-C (SIGINT to its process group, as a terminal sends it) and
-//! started again makes only the runs that were missing.
+//! `gprl sweep` with the real binary: a finished sweep run again does no work, a sweep
+//! interrupted by Ctrl-C (SIGINT to its process group, as a terminal sends it) and
+//! started again makes only the runs that were missing, and a run a signal stopped (its
+//! summary says `stopped`) is resumed by the next sweep and learns what it would have.
 
 mod common;
 
@@ -50,14 +51,17 @@ fn run_dirs(root: &Path) -> Vec<PathBuf> {
     dirs
 }
 
-/// The summaries that exist, with their modification times and contents.
+/// The summaries of finished runs, with their modification times and contents (a run
+/// stopped by a signal writes one that says `stopped`).
 fn summaries(root: &Path) -> Vec<(PathBuf, SystemTime, String)> {
     run_dirs(root)
         .into_iter()
         .filter_map(|dir| {
             let path = dir.join("summary.json");
             let modified = std::fs::metadata(&path).ok()?.modified().ok()?;
-            Some((dir, modified, std::fs::read_to_string(&path).ok()?))
+            let text = std::fs::read_to_string(&path).ok()?;
+            let summary: serde_json::Value = serde_json::from_str(&text).ok()?;
+            (summary["status"] == "finished").then_some((dir, modified, text))
         })
         .collect()
 }
@@ -196,7 +200,7 @@ fn an_interrupted_sweep_makes_only_the_missing_runs_when_started_again() {
         "the interrupt came after {} of 6 runs",
         done.len()
     );
-    // The run in progress left its directory, without a summary.
+    // The run in progress left its directory, without a finished summary.
     assert!(run_dirs(&root).len() > done.len(), "{:?}", run_dirs(&root));
 
     let resumed = sweep(&root, &args);
@@ -211,4 +215,89 @@ fn an_interrupted_sweep_makes_only_the_missing_runs_when_started_again() {
     for finished in &done {
         assert!(all.contains(finished), "{:?} was made again", finished.0);
     }
+}
+
+#[test]
+fn a_run_stopped_by_a_signal_is_resumed_by_the_next_sweep_and_learns_the_same() {
+    let scratch = Scratch::new("sweep-stopped");
+    let root = scratch.path("runs");
+    let args = [
+        "mc-gp-q",
+        "--episodes",
+        "20",
+        "--set",
+        "evaluation.episodes=2",
+        "--seeds",
+        "1",
+    ];
+    // The run as the sweep names and makes it (`report::runs`), stopped by SIGTERM after
+    // a few episodes.
+    let dir = root.join("mc-gp-q/episodes=20,evaluation.episodes=2/seed0");
+    let mut command = Command::new(GPRL);
+    command
+        .args(["run", "mc-gp-q", "--inprocess", "--seed", "0", "--out"])
+        .arg(&dir)
+        .args(["--episodes", "20", "--set", "evaluation.episodes=2"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .process_group(0);
+    let mut run = Running(command.spawn().expect("start gprl run"));
+    let rows = || {
+        std::fs::read_to_string(dir.join("metrics.csv"))
+            .map_or(0, |text| text.lines().count().saturating_sub(1))
+    };
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while rows() < 3 {
+        assert!(Instant::now() < deadline, "no episodes after 120 s");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // SAFETY: kill has no memory-safety preconditions; the pid is our unreaped child.
+    unsafe { libc::kill(run.0.id() as libc::pid_t, libc::SIGTERM) };
+    let status = run.0.wait().expect("wait for the run");
+    assert!(!status.success());
+    let stopped: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("summary.json")).expect("a stopped summary"),
+    )
+    .expect("parses");
+    assert_eq!(stopped["status"], "stopped", "{stopped}");
+    let at = stopped["episodes"].as_u64().expect("episodes");
+    assert!((3..20).contains(&at), "stopped after {at} episodes");
+    assert!(summaries(&root).is_empty());
+    let metrics = || std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics");
+    let before = metrics();
+
+    let resumed = sweep(&root, &args);
+    assert!(
+        stderr(&resumed).contains("1 runs, 0 complete already, 1 to run"),
+        "{}",
+        stderr(&resumed)
+    );
+    assert_eq!(run_dirs(&root), vec![dir.clone()]);
+    assert_eq!(summaries(&root).len(), 1, "the resumed run finished");
+    // Resumed, not made again: the rows before the stop are the stopped run's (their wall
+    // clock too), and what it learned is what an uninterrupted run learns.
+    let after = metrics();
+    assert!(after.starts_with(&before), "{before}\n---\n{after}");
+    let steps: Vec<u64> = after
+        .lines()
+        .skip(1)
+        .map(|row| {
+            row.split(',')
+                .next()
+                .and_then(|s| s.parse().ok())
+                .expect("step")
+        })
+        .collect();
+    assert_eq!(steps, (1..=20).collect::<Vec<u64>>());
+    let whole = scratch.path("whole");
+    let uninterrupted = Command::new(GPRL)
+        .args(["run", "mc-gp-q", "--inprocess", "--seed", "0", "--out"])
+        .arg(&whole)
+        .args(["--episodes", "20", "--set", "evaluation.episodes=2"])
+        .output()
+        .expect("run gprl");
+    assert!(uninterrupted.status.success(), "{}", stderr(&uninterrupted));
+    let parameters =
+        |dir: &Path| std::fs::read_to_string(dir.join("parameters.json")).expect("parameters");
+    assert_eq!(parameters(&dir), parameters(&whole));
 }

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
 use gprl_rl::algorithm::{Algorithm, Learner};
 use gprl_rl::algorithms::AlgorithmVisitor;
@@ -14,10 +14,11 @@ use gprl_rl::evaluation::Evaluation;
 use gprl_rl::inprocess::Rollouts;
 use gprl_rl::Episode;
 use gprl_wire::checkpoint::{self, LearnerCheckpoint};
+use gprl_wire::run as wire_run;
 
 use crate::config::{self, Overrides, RunConfig};
 use crate::exit::bad_input;
-use crate::output::{RunOutput, Summary, CHECKPOINT_FILE, RUN_FILES};
+use crate::output::{finished_summary, no_updates, RunOutput, Summary, CHECKPOINT_FILE, RUN_FILES};
 use crate::progress::Progress;
 
 #[derive(Args)]
@@ -91,6 +92,10 @@ pub fn run(args: RunArgs) -> Result<()> {
     // last good checkpoint. The services inherit the ignored signal.
     // SAFETY: setting a signal's disposition to SIG_IGN has no memory-safety preconditions.
     unsafe { libc::signal(libc::SIGXFSZ, libc::SIG_IGN) };
+    // SIGINT, SIGTERM and SIGHUP stop the run between updates, with a checkpoint and a
+    // summary that says so, from here on (a run with services hands them on to the
+    // launcher's node as it is made).
+    wire_run::handle_stop_signals();
     let (config, out, resume) = match (&args.preset, &args.resume) {
         (Some(preset), None) => {
             let config = config::resolve(preset, &args.overrides())?;
@@ -113,10 +118,10 @@ pub fn run(args: RunArgs) -> Result<()> {
             // before anything runs, the file left as it is.
             let counters = checkpoint::load_counters(&checkpoint)
                 .map_err(|err| bad_input(format!("--resume {}: {err}", dir.display())))?;
-            let mut config = config::resolve(
-                &dir.join("config.toml").to_string_lossy(),
-                &args.overrides(),
-            )?;
+            let stored = dir.join("config.toml").to_string_lossy().into_owned();
+            let mut config = config::resolve(&stored, &args.overrides())?;
+            refuse_learner_changes(&config::resolve(&stored, &Overrides::default())?, &config)
+                .map_err(|reason| bad_input(format!("--resume {}: {reason}", dir.display())))?;
             // The run's name, not the path of its config.toml.
             config.preset = counters.preset.clone();
             (config, dir.clone(), Some(counters))
@@ -133,6 +138,18 @@ pub fn run(args: RunArgs) -> Result<()> {
     } else {
         crate::supervisor::run::run_services(&config, &out, args.spin_us, resume)?
     };
+    if let Some(stopped) = &summary.stopped {
+        let at = stopped.checkpoint_update.map_or_else(
+            || "no checkpoint yet".to_owned(),
+            |update| format!("checkpoint at update {update}"),
+        );
+        bail!(
+            "interrupted ({}): stopped the run ({at}; summary.json says `stopped`); \
+             `gprl run --resume {}` continues it from its latest checkpoint",
+            stopped.signal,
+            out.display()
+        );
+    }
     println!(
         "{}: {} episodes, {} steps, eval mean return {:.2}, eval mean steps {:.1} -> {}",
         summary.preset,
@@ -143,6 +160,70 @@ pub fn run(args: RunArgs) -> Result<()> {
         out.display()
     );
     Ok(())
+}
+
+/// The checkpoint holds the learner as its configuration built it: a resume that asks
+/// for another environment or algorithm configuration (`--set env.…`, `--set
+/// algorithm.…`, `--episodes-per-step`, `--config`) would not get it, so it is refused,
+/// naming the first key that differs. The target, the worker layout, the evaluation, the
+/// checkpoint interval and the seed may change.
+fn refuse_learner_changes(stored: &RunConfig, asked: &RunConfig) -> Result<(), String> {
+    let table = |config: &RunConfig| -> Result<toml::Table, String> {
+        let text = config.to_toml().map_err(|err| err.to_string())?;
+        text.parse::<toml::Table>().map_err(|err| err.to_string())
+    };
+    let (stored, asked) = (table(stored)?, table(asked)?);
+    let part = |table: &toml::Table, key: &str| table.get(key).cloned();
+    let run_key =
+        |table: &toml::Table, key: &str| table.get("run").and_then(|run| run.get(key)).cloned();
+    let parts = [
+        ("run.env", run_key(&stored, "env"), run_key(&asked, "env")),
+        (
+            "run.algorithm",
+            run_key(&stored, "algorithm"),
+            run_key(&asked, "algorithm"),
+        ),
+        ("env", part(&stored, "env"), part(&asked, "env")),
+        (
+            "algorithm",
+            part(&stored, "algorithm"),
+            part(&asked, "algorithm"),
+        ),
+    ];
+    for (key, was, now) in parts {
+        if let Some((key, was, now)) = first_difference(key, was.as_ref(), now.as_ref()) {
+            return Err(format!(
+                "`{key}` cannot change when a run is resumed (its checkpoint's learner was \
+                 built with {was}, this asks for {now}); start a new run to change it"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The first dotted key under `key` where `was` and `now` differ, with both values
+/// (`none` for a key one of them lacks).
+fn first_difference(
+    key: &str,
+    was: Option<&toml::Value>,
+    now: Option<&toml::Value>,
+) -> Option<(String, String, String)> {
+    use toml::Value;
+    match (was, now) {
+        (Some(Value::Table(was)), Some(Value::Table(now))) => {
+            let mut keys: Vec<&String> = was.keys().chain(now.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            keys.into_iter().find_map(|inner| {
+                first_difference(&format!("{key}.{inner}"), was.get(inner), now.get(inner))
+            })
+        }
+        (was, now) if was == now => None,
+        (was, now) => {
+            let text = |value: Option<&Value>| value.map_or("none".to_owned(), Value::to_string);
+            Some((key.to_owned(), text(was), text(now)))
+        }
+    }
 }
 
 /// Make the configured environment once and build the learner for it: an environment that
@@ -200,10 +281,7 @@ fn run_in(dir: &Path) -> Option<String> {
             Some(first.split('`').nth(1)?.to_owned())
         })
         .unwrap_or_else(|| "unknown preset".to_owned());
-    let summary = std::fs::read_to_string(dir.join("summary.json"))
-        .ok()
-        .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok());
-    let state = if let Some(summary) = summary {
+    let state = if let Some(summary) = finished_summary(dir) {
         format!(
             "finished: {} episodes, {} updates",
             summary["episodes"], summary["gradient_steps"]
@@ -329,18 +407,27 @@ impl AlgorithmVisitor for InProcess<'_> {
             resumed,
         );
         files.progress.finish();
-        let Ended::Reached(last) = ended.context("training failed")? else {
-            unreachable!("in-process rollouts never stop a run");
-        };
-        let summary = Summary::new(
-            &config,
-            true,
-            &last,
-            files.evaluation.as_ref(),
-            files.output.wall_s(),
-        );
-        files.output.finish(&summary, &learner.parameters())?;
-        Ok(summary)
+        match ended.context("training failed")? {
+            Ended::Reached(last) => {
+                let summary = Summary::new(
+                    &config,
+                    true,
+                    &last,
+                    files.evaluation.as_ref(),
+                    files.output.wall_s(),
+                );
+                files.output.finish(&summary, &learner.parameters())?;
+                Ok(summary)
+            }
+            // Stopped by a signal between updates; the driver checkpointed the last one.
+            Ended::Stopped(last) => {
+                let last = last.unwrap_or_else(|| no_updates(learner.basis_size()));
+                let wall_s = files.output.wall_s();
+                let summary = Summary::new(&config, true, &last, None, wall_s);
+                let signal = wire_run::stop_signal().unwrap_or("SIGTERM");
+                files.output.finish_stopped(summary, signal)
+            }
+        }
     }
 }
 
@@ -363,7 +450,11 @@ impl<L: Learner> Transport<L> for RunFiles<'_, L> {
         Ok(())
     }
 
+    /// `None` once SIGINT, SIGTERM or SIGHUP has arrived: the run stops between updates.
     fn next_batch(&mut self, update: u64) -> Result<Option<Vec<Episode>>> {
+        if wire_run::stop_signal().is_some() {
+            return Ok(None);
+        }
         Ok(Some(self.rollouts.batch(update)?))
     }
 
@@ -400,5 +491,61 @@ impl<L: Learner> Transport<L> for RunFiles<'_, L> {
     ) -> Result<()> {
         self.evaluation = evaluation.copied();
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn value(text: &str) -> toml::Value {
+        toml::Value::Table(text.parse().expect("TOML"))
+    }
+
+    #[test]
+    fn the_first_key_that_differs_is_named_with_both_values() {
+        let was = value("learning_rate = 0.1\n[policy]\nsigma = 0.5\nlayers = [1, 2]\n");
+        assert_eq!(first_difference("algorithm", Some(&was), Some(&was)), None);
+        let now = value("learning_rate = 0.1\n[policy]\nsigma = 0.7\nlayers = [1, 2]\n");
+        assert_eq!(
+            first_difference("algorithm", Some(&was), Some(&now)),
+            Some(("algorithm.policy.sigma".into(), "0.5".into(), "0.7".into()))
+        );
+        let more = value(
+            "learning_rate = 0.1\nforgetting = 0.9\n[policy]\nsigma = 0.5\nlayers = [1, 2]\n",
+        );
+        assert_eq!(
+            first_difference("algorithm", Some(&was), Some(&more)),
+            Some(("algorithm.forgetting".into(), "none".into(), "0.9".into()))
+        );
+    }
+
+    #[test]
+    fn a_resume_may_change_the_target_and_the_evaluation_but_not_the_learner() {
+        let stored = config::resolve("pole-reinforce", &Overrides::default()).expect("preset");
+        let longer = config::resolve(
+            "pole-reinforce",
+            &Overrides {
+                steps: Some(1000),
+                set: vec!["evaluation.episodes=3".into()],
+                ..Overrides::default()
+            },
+        )
+        .expect("preset");
+        assert_eq!(refuse_learner_changes(&stored, &longer), Ok(()));
+        let other = config::resolve(
+            "pole-reinforce",
+            &Overrides {
+                episodes_per_step: Some(7),
+                ..Overrides::default()
+            },
+        )
+        .expect("preset");
+        let refused = refuse_learner_changes(&stored, &other).expect_err("refused");
+        assert!(
+            refused.contains("`algorithm.episodes_per_step` cannot change")
+                && refused.contains("7"),
+            "{refused}"
+        );
     }
 }

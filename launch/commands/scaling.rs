@@ -224,9 +224,10 @@ pub fn run(args: ScalingArgs) -> Result<()> {
 }
 
 /// One `gprl run` of the preset with `workers` workers into `dir`, and what it measured;
-/// a finished run already there is reused (delete `dir` to measure again).
+/// a finished run already there is reused (delete `dir` to measure again), a stopped or
+/// killed one is made again.
 fn run_one(args: &ScalingArgs, workers: u32, dir: &Path) -> Result<Measured> {
-    if dir.join("summary.json").is_file() {
+    if crate::output::finished_summary(dir).is_some() {
         return measured(workers, dir);
     }
     let exe = std::env::current_exe().context("find the gprl executable")?;
@@ -234,7 +235,7 @@ fn run_one(args: &ScalingArgs, workers: u32, dir: &Path) -> Result<Measured> {
     command
         .args(["run", &args.preset, "--workers", &workers.to_string()])
         .args(["--episodes", &args.episodes.to_string()])
-        .args(["--out", &dir.to_string_lossy()])
+        .args(["--out", &dir.to_string_lossy(), "--overwrite"])
         .args([
             "--set",
             &format!("simulator.step_cost_us={}", args.step_cost_us),

@@ -197,8 +197,8 @@ while kill -0 "$launcher" 2>/dev/null; do
     if [ "$chaos" = 1 ]; then strike '^(learner|worker-|sim-)'; else strike '^worker-'; fi
     next_kill=$(next_fault "$now")
   fi
-  # Long past the planned duration with the target not reached: stop the run (it then
-  # writes no summary; the samples still tell the story).
+  # Long past the planned duration with the target not reached: stop the run (its
+  # summary then says `stopped` and the checks fail; the samples still tell the story).
   if [ "$stopping" = 0 ] && [ "$now" -ge "$give_up_s" ]; then
     echo "soak: the run is still going after ${give_up_s}s: stopping it"
     kill -INT "$launcher" 2>/dev/null || true

@@ -11,7 +11,7 @@ use gprl_rl::env::Environment;
 use gprl_rl::evaluation::EVALUATION_SEED;
 use gprl_rl::rollout::run_seeded_episodes;
 use gprl_rl::seeding::Stream;
-use gprl_wire::checkpoint::{self, LearnerCheckpoint};
+use gprl_wire::checkpoint;
 
 use crate::config::{self, Overrides, RunConfig};
 use crate::exit::bad_input;
@@ -128,6 +128,7 @@ pub fn learned_values(run: &Path, grid: usize, paths: usize) -> Result<LearnedVa
     }
     let draw = DrawValue {
         checkpoint: &checkpoint,
+        env,
         bounds: (bounds[0], bounds[1]),
         grid,
         eval_env: config.make_eval_env()?,
@@ -150,6 +151,8 @@ pub fn learned_values(run: &Path, grid: usize, paths: usize) -> Result<LearnedVa
 
 struct DrawValue<'a> {
     checkpoint: &'a Path,
+    /// A training environment: the fresh learner the checkpoint is checked against.
+    env: Box<dyn Environment>,
     bounds: ((f64, f64), (f64, f64)),
     grid: usize,
     eval_env: Box<dyn Environment>,
@@ -161,8 +164,13 @@ type Drawn = (Grid2, Vec<Vec<(f64, f64)>>, u64);
 impl AlgorithmVisitor for DrawValue<'_> {
     type Output = Result<Drawn>;
 
-    fn visit<L: Algorithm>(mut self, _config: &L::Config) -> Result<Drawn> {
-        let saved: LearnerCheckpoint<L> = checkpoint::load(self.checkpoint)?;
+    fn visit<L: Algorithm>(mut self, config: &L::Config) -> Result<Drawn> {
+        // Checked as a resumed learner is (the CRC only catches accidents): a decoded
+        // state whose shapes or values do not fit the run's configuration is refused with
+        // the reason (exit 2), never drawn.
+        let fresh =
+            L::build(config, self.env.as_ref()).map_err(|err| bad_input(err.to_string()))?;
+        let saved = checkpoint::load_learner(self.checkpoint, &fresh)?;
         let learner = saved.learner;
         if learner
             .state_value(&[self.bounds.0 .0, self.bounds.1 .0])

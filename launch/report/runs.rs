@@ -1,13 +1,15 @@
 //! Runs as a cache of results: a run is named by its preset, the overrides that differ
 //! from the preset, and its seed, and lives in an ordinary run directory
 //! (`ROOT/PRESET/OVERRIDES/seedS`). A run is **complete** when its `config.toml` is the
-//! configuration this binary resolves for it and its `summary.json` (written last, when
-//! the run has finished) parses; complete runs are never run again, anything else is run
-//! from scratch.
+//! configuration this binary resolves for it and its `summary.json` (written last) parses
+//! and says the run finished (a run stopped by a signal writes one with `status`
+//! `stopped`); complete runs are never run again, a stopped one is resumed from its
+//! checkpoint, anything else is run from scratch.
 //!
 //! Runs are `gprl run … --inprocess` child processes of this executable, as many at once
-//! as there are cores: a run that is killed (Ctrl-C reaches the whole process group)
-//! leaves an incomplete directory that the next sweep repeats.
+//! as there are cores: a run that is interrupted (Ctrl-C reaches the whole process group;
+//! a sweep that dies sends its runs SIGTERM) stops with a checkpoint and a `stopped`
+//! summary, which the next sweep resumes; one killed outright is made again.
 
 use std::collections::{BTreeMap, HashSet, VecDeque};
 use std::fs;
@@ -79,15 +81,25 @@ pub struct PlannedRun {
 }
 
 impl PlannedRun {
-    /// Whether the directory holds this run, finished.
+    /// Whether the directory holds this run, finished (a run a signal stopped has a
+    /// summary too, which says `stopped`: it is not complete).
     pub fn is_complete(&self) -> bool {
-        let same_config = fs::read_to_string(self.dir.join("config.toml"))
-            .is_ok_and(|text| text == self.config_toml);
-        same_config
-            && fs::read_to_string(self.dir.join("summary.json"))
-                .ok()
-                .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
-                .is_some_and(|summary| summary.is_object())
+        self.has_this_config() && crate::output::finished_summary(&self.dir).is_some()
+    }
+
+    /// Whether the directory's `config.toml` is this run's.
+    fn has_this_config(&self) -> bool {
+        fs::read_to_string(self.dir.join("config.toml")).is_ok_and(|text| text == self.config_toml)
+    }
+
+    /// Whether the directory holds this run, stopped by a signal with a checkpoint to
+    /// continue from.
+    fn is_stopped(&self) -> bool {
+        let stopped = fs::read_to_string(self.dir.join("summary.json"))
+            .ok()
+            .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
+            .is_some_and(|summary| summary["status"] == "stopped");
+        self.has_this_config() && stopped && self.dir.join(crate::output::CHECKPOINT_FILE).is_file()
     }
 
     /// A rough CPU cost, only to start the longest runs first (so that no long run is
@@ -345,18 +357,43 @@ pub fn ensure(runs: &[PlannedRun], jobs: usize) -> Result<Outcome> {
     Ok(outcome)
 }
 
-/// Run one `gprl run` from scratch in its directory; returns the CPU seconds (user +
-/// system) it took.
+/// Make one run in its directory: a run of this configuration that a signal stopped is
+/// resumed from its checkpoint (an in-process run resumed learns what it would have
+/// learned uninterrupted: `tests/checkpoint_cli.rs`), anything else is run from scratch.
+/// Returns the CPU seconds (user + system) it took.
 fn make(exe: &Path, run: &PlannedRun) -> Result<f64> {
+    if run.is_stopped() {
+        let resume = [
+            "run".to_owned(),
+            "--resume".to_owned(),
+            run.dir.to_string_lossy().into_owned(),
+            "--inprocess".to_owned(),
+        ];
+        match run_gprl(exe, &resume) {
+            Ok(cpu_seconds) if run.is_complete() => return Ok(cpu_seconds),
+            // A checkpoint that is refused, or a resume that failed: start over.
+            Ok(_) | Err(_) => {}
+        }
+    }
     if run.dir.exists() {
         // An interrupted or outdated run of the same name (or anything else at its place,
         // which `gprl run --out` would refuse): start it over.
         fs::remove_dir_all(&run.dir)
             .with_context(|| format!("remove the incomplete run {}", run.dir.display()))?;
     }
+    let cpu_seconds = run_gprl(exe, &run.arguments())?;
+    if !run.is_complete() {
+        bail!("the run finished but its directory is not complete");
+    }
+    Ok(cpu_seconds)
+}
+
+/// `gprl ARGS` as a child that dies with this process; its CPU seconds, or its last line
+/// of stderr when it fails.
+fn run_gprl(exe: &Path, args: &[String]) -> Result<f64> {
     let mut command = Command::new(exe);
     command
-        .args(run.arguments())
+        .args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::piped());
@@ -365,8 +402,10 @@ fn make(exe: &Path, run: &PlannedRun) -> Result<f64> {
     // async-signal-safe functions (prctl, getppid, _exit).
     unsafe {
         command.pre_exec(move || {
-            // A sweep that is killed takes its runs with it.
-            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+            // A sweep that dies (Ctrl-C, or killed) stops its runs as SIGTERM stops a
+            // run: each checkpoints and writes a `stopped` summary before its next
+            // update, and the next sweep resumes it.
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
             if libc::getppid() != sweep {
                 libc::_exit(1);
             }
@@ -391,9 +430,6 @@ fn make(exe: &Path, run: &PlannedRun) -> Result<f64> {
             .find(|line| !line.trim().is_empty())
             .unwrap_or("no message");
         return Err(anyhow!("{} ({status})", reason.trim()));
-    }
-    if !run.is_complete() {
-        bail!("the run finished but its directory is not complete");
     }
     Ok(cpu_seconds)
 }
@@ -480,7 +516,7 @@ mod tests {
     }
 
     #[test]
-    fn a_run_without_a_summary_or_with_another_config_is_incomplete() {
+    fn a_run_without_a_summary_stopped_or_with_another_config_is_incomplete() {
         let dir = tempfile::tempdir().expect("temp dir");
         let run = plan(dir.path(), RunSpec::new("mc-tabular-q", &[], 1)).expect("plan");
         assert!(!run.is_complete());
@@ -489,8 +525,16 @@ mod tests {
         assert!(!run.is_complete());
         fs::write(run.dir.join("summary.json"), "{\"episodes\": 3").expect("write");
         assert!(!run.is_complete(), "a half-written summary");
-        fs::write(run.dir.join("summary.json"), "{}").expect("write");
+        fs::write(
+            run.dir.join("summary.json"),
+            "{\"status\": \"stopped\", \"stopped\": {\"signal\": \"SIGHUP\"}}",
+        )
+        .expect("write");
+        assert!(!run.is_complete(), "a stopped run");
+        fs::write(run.dir.join("summary.json"), "{\"status\": \"finished\"}").expect("write");
         assert!(run.is_complete());
+        fs::write(run.dir.join("summary.json"), "{}").expect("write");
+        assert!(run.is_complete(), "a summary from before `status`");
         fs::write(run.dir.join("config.toml"), "# another\n").expect("write");
         assert!(!run.is_complete());
     }

@@ -170,8 +170,8 @@ impl<'a> Fleet<'a> {
         }
         // Everything the stopped incarnations reported is in the buffers now: count it
         // before their replacements report from zero again.
-        tally.take_learner_reports(learner_reports)?;
-        tally.take_worker_reports(worker_reports)?;
+        tally.take_reports(learner_reports)?;
+        tally.take_reports(worker_reports)?;
         let learner_goes = deterministic || exit.role == Role::Learner;
         if learner_goes {
             tally.bank_learner();

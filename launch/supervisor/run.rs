@@ -14,9 +14,12 @@
 //!   restarts every service from the latest checkpoint (the learner writes one as it is
 //!   stopped), which reproduces the uninterrupted run.
 //!
-//! A service that dies three times within ten seconds stops the run. On
-//! SIGINT, SIGTERM or SIGHUP the launcher stops every child (the learner checkpoints as it
-//! stops), cleans what they left, and fails with a message that says how to resume. No file of the run remains in `/dev/shm` or `/tmp/iceoryx2` either way.
+//! A service that dies three times within ten seconds stops the run. On SIGINT, SIGTERM
+//! or SIGHUP the launcher stops every child in the same order as at the end (the learner
+//! checkpoints as it stops), writes a `summary.json` whose `status` is `stopped` (with the
+//! signal and the checkpoint's update), cleans what they left, and fails with a message
+//! that says how to resume. No file of the run remains in `/dev/shm` or `/tmp/iceoryx2`
+//! either way.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -35,7 +38,7 @@ use super::cpu::Processes;
 use super::fleet::{Fleet, Replaced, Role, GRACE};
 use super::tally::{LearnerCounts, Tally};
 use crate::config::RunConfig;
-use crate::output::{RunOutput, Summary};
+use crate::output::{no_updates, RunOutput, Summary};
 use crate::progress::Progress;
 
 /// The file in the output directory that holds the run's id.
@@ -137,7 +140,10 @@ fn supervise(
         .with_context(|| format!("write {}", id_path.display()))?;
     let node = wire_run::node(run, "launcher")?;
     let names = ServiceNames::new(run);
-    let limits = limits_of(config)?;
+    let mut limits = limits_of(config)?;
+    if crate::faults::spare_episode_publisher() {
+        limits.workers += 1;
+    }
     let services =
         RunServices::create(&node, &names, limits).context("create the run's services")?;
     let learner_reports = services.learner_reports.receiver()?;
@@ -148,14 +154,15 @@ fn supervise(
     let progress = Progress::new(config.target());
     let mut tally = Tally::default();
     let mut stats: Option<UpdateStats> = resumed.map(|c| c.stats);
+    let mut stopped_by = None;
     while tally.finished.is_none() {
         learner_reports.wait(Duration::ZERO, TICK)?;
-        tally.take_learner_reports(&learner_reports)?;
-        tally.take_worker_reports(&worker_reports)?;
+        tally.take_reports(&learner_reports)?;
+        tally.take_reports(&worker_reports)?;
         for exit in fleet.children.reap()? {
             let replaced = fleet.replace(exit, &mut tally, &learner_reports, &worker_reports);
             // What the dead reported before they died counts, then the rewind.
-            record_updates(&mut tally, &mut output, &progress, &mut stats)?;
+            record_updates(&mut tally, &mut output, Some(&progress), &mut stats)?;
             match replaced {
                 Ok(Replaced::LearnerWentBackTo(from)) => {
                     // The learner went back to its checkpoint: so do the metrics.
@@ -169,19 +176,12 @@ fn supervise(
                 }
             }
         }
-        record_updates(&mut tally, &mut output, &progress, &mut stats)?;
-        if wire_run::stop_requested(&node) {
-            progress.finish();
-            let signal = if wire_run::hangup_seen() {
-                "SIGHUP"
-            } else {
-                "SIGINT or SIGTERM"
-            };
-            bail!(
-                "interrupted ({signal}): stopped every service of the run; \
-                 `gprl run --resume {}` continues it from its latest checkpoint",
-                out.display()
-            );
+        record_updates(&mut tally, &mut output, Some(&progress), &mut stats)?;
+        if tally.finished.is_none() && wire_run::stop_requested(&node) {
+            // Stopped before the target: the services stop as at the end (the learner
+            // checkpoints as it goes), and the summary says the run was stopped.
+            stopped_by = Some(wire_run::stop_signal().unwrap_or("SIGTERM"));
+            break;
         }
     }
     progress.finish();
@@ -210,7 +210,9 @@ fn supervise(
         t.workers_closed() == workers
     })?;
     unclean.extend(fleet.children.stop_where(|role| *role == Role::Learner));
-    tally.take_learner_reports(&learner_reports)?;
+    tally.take_reports(&learner_reports)?;
+    // A stopped learner reports the updates it made since the last look, then stops.
+    record_updates(&mut tally, &mut output, None, &mut stats)?;
     if !unclean.is_empty() {
         bail!("services did not stop cleanly: {}", unclean.join(", "));
     }
@@ -219,20 +221,28 @@ fn supervise(
     drop(fleet);
     drop(services);
 
-    let finished = tally
-        .finished
-        .context("the learner finished without a report")?;
+    let finished = match stopped_by {
+        Some(_) => None,
+        None => Some(
+            tally
+                .finished
+                .context("the learner finished without a report")?,
+        ),
+    };
     let closing = tally
         .learner
         .filter(|r| r.kind == ReportKind::Closing)
         .context("the learner stopped without its closing report")?;
-    let last = stats.unwrap_or_else(|| finished.stats());
-    let eval = finished.evaluation();
+    let last = stats
+        .or_else(|| finished.map(|f| f.stats()))
+        .unwrap_or_else(|| no_updates(closing.basis_size as usize));
+    let eval = finished.and_then(|f| f.evaluation());
     let learned = tally.learner_banked.plus(&LearnerCounts::of(&closing));
     let (published, discarded) = tally.worker_totals();
     let lost = published.saturating_sub(learned.received);
     let mut summary = Summary::new(config, false, &last, eval.as_ref(), output.wall_s());
     summary.stale_episodes = learned.stale;
+    summary.refused_episodes = learned.refused;
     summary.dropped_episodes = learned.refused + lost;
     summary.episodes_published = published;
     summary.episodes_received = learned.received;
@@ -244,6 +254,9 @@ fn supervise(
     summary.simulator_restarts = restarts.simulator;
     summary.learner_restarts = restarts.learner;
     summary.processes = Some(Processes::new(reaped_cpu, last.episodes));
+    if let Some(signal) = stopped_by {
+        return output.finish_stopped(summary, signal);
+    }
     let parameters = read_parameters(out)?;
     output.finish(&summary, &parameters)?;
     Ok(summary)
@@ -258,7 +271,7 @@ fn hear_workers_until(
 ) -> Result<()> {
     let deadline = Instant::now() + GRACE;
     loop {
-        tally.take_worker_reports(reports)?;
+        tally.take_reports(reports)?;
         if done(tally) || Instant::now() > deadline {
             return Ok(());
         }
@@ -266,17 +279,20 @@ fn hear_workers_until(
     }
 }
 
-/// Write the learner's update reports that arrived into `metrics.csv` and the progress bar.
+/// Write the learner's update reports that arrived into `metrics.csv` and the progress
+/// bar (while there is one).
 fn record_updates(
     tally: &mut Tally,
     output: &mut RunOutput,
-    progress: &Progress,
+    progress: Option<&Progress>,
     stats: &mut Option<UpdateStats>,
 ) -> Result<()> {
     for report in tally.updates.drain(..) {
         let current = report.stats();
         output.row(&current, report.evaluation().as_ref())?;
-        progress.update(&current, output.wall_s());
+        if let Some(progress) = progress {
+            progress.update(&current, output.wall_s());
+        }
         *stats = Some(current);
     }
     Ok(())

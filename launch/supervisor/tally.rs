@@ -56,34 +56,13 @@ pub struct Tally {
 }
 
 impl Tally {
-    /// Read the learner's reports; its update reports wait in `updates`.
-    pub fn take_learner_reports(
-        &mut self,
-        receiver: &Receiver<LearnerReport, ReportHeader>,
-    ) -> Result<()> {
+    /// Read every report that arrived on `receiver` into the tally (a report of another
+    /// run is said and skipped); the learner's update reports wait in `updates`.
+    pub fn take_reports<R: Report>(&mut self, receiver: &Receiver<R, ReportHeader>) -> Result<()> {
         while let Some(arrival) = receiver.receive()? {
-            let Some(report) = the_report(arrival) else {
-                continue;
-            };
-            match report.kind {
-                ReportKind::Update => self.updates.push(report),
-                ReportKind::Finished => self.finished = Some(report),
-                ReportKind::Closing => {}
+            if let Some(report) = the_report(arrival) {
+                report.file_into(self);
             }
-            self.learner = Some(report);
-        }
-        Ok(())
-    }
-
-    pub fn take_worker_reports(
-        &mut self,
-        receiver: &Receiver<WorkerReport, ReportHeader>,
-    ) -> Result<()> {
-        while let Some(arrival) = receiver.receive()? {
-            let Some(report) = the_report(arrival) else {
-                continue;
-            };
-            self.workers.insert(report.worker, report);
         }
         Ok(())
     }
@@ -121,8 +100,30 @@ impl Tally {
     }
 }
 
+/// A report a service sends the launcher, and where the tally keeps it.
+pub trait Report: gprl_wire::ports::Item {
+    fn file_into(self, tally: &mut Tally);
+}
+
+impl Report for LearnerReport {
+    fn file_into(self, tally: &mut Tally) {
+        match self.kind {
+            ReportKind::Update => tally.updates.push(self),
+            ReportKind::Finished => tally.finished = Some(self),
+            ReportKind::Closing => {}
+        }
+        tally.learner = Some(self);
+    }
+}
+
+impl Report for WorkerReport {
+    fn file_into(self, tally: &mut Tally) {
+        tally.workers.insert(self.worker, self);
+    }
+}
+
 /// The one report a sample carries; a report of another run is said and skipped.
-fn the_report<R: gprl_wire::ports::Item>(
+fn the_report<R: Report>(
     arrival: Result<Received<R, ReportHeader>, Refused<ReportHeader>>,
 ) -> Option<R> {
     match arrival {

@@ -29,7 +29,8 @@ use gprl_rl::algorithms::gp_q::{Config, GpQ, QModel};
 use gprl_rl::driver::Target;
 use gprl_rl::envs::mountain_car::{self, MountainCar};
 use gprl_rl::inprocess::train;
-use gprl_rl::rollout::{run_episode, Provenance};
+use gprl_rl::rollout::run_seeded_episode;
+use gprl_rl::schedule::Slot;
 use gprl_rl::seeding::{self, Stream};
 use gprl_rl::{ActMode, Actor, Environment, Learner};
 
@@ -96,19 +97,18 @@ fn timed_episode(
 ) -> Duration {
     let started = thread_cpu_time();
     let mut actor = GpQ::actor(&learner.snapshot(), ActMode::Explore);
-    let mut reset = seeding::rng(99, Stream::Reset, 0, index);
-    let mut act = seeding::rng(99, Stream::Act, 0, index);
-    let provenance = Provenance {
+    let slot = Slot {
         worker: 0,
         index,
         policy_version: 0,
     };
-    let episode = run_episode(env, &mut actor, &mut reset, &mut act, provenance)
+    let episode = run_seeded_episode(env, &mut actor, 99, Stream::Reset, slot)
         .expect("mountain car cannot fail");
     let acted = thread_cpu_time();
+    let mut rng = seeding::rng(99, Stream::Learn, 0, index);
     match GpQ::into_learned(actor).filter(|_| adopt) {
-        Some(learned) => learner.learn_adopting(std::slice::from_ref(&episode), learned, &mut act),
-        None => learner.learn(std::slice::from_ref(&episode), &mut act),
+        Some(learned) => learner.learn_adopting(std::slice::from_ref(&episode), learned, &mut rng),
+        None => learner.learn(std::slice::from_ref(&episode), &mut rng),
     }
     .expect("learn");
     let learned = thread_cpu_time();

@@ -7,6 +7,7 @@
 use std::fmt;
 use std::path::Path;
 use std::str::FromStr;
+use std::sync::atomic::{AtomicBool, AtomicI32, AtomicUsize, Ordering};
 
 use iceoryx2::config::Config;
 use iceoryx2::prelude::*;
@@ -67,7 +68,7 @@ pub fn config(run: RunId) -> Result<Config, WireError> {
 
 /// A node of the run, named after its role (`learner`, `worker-3`, …). It handles SIGINT,
 /// SIGTERM and SIGHUP (a closed terminal, a dropped SSH session): waits return, and loops
-/// end, when any arrives.
+/// end, when any arrives ([`handle_stop_signals`]).
 ///
 /// The launcher starts its children with these signals blocked (a stop request that came
 /// before the node's handler existed would kill the process the hard way, leaving its
@@ -83,7 +84,7 @@ pub fn node(run: RunId, role: &str) -> Result<Node<ipc::Service>, WireError> {
     restrict_to_owner(run);
     // iceoryx2 installs its signal handler on the first look for a termination request.
     stop_requested(&node);
-    handle_hangup_as_termination();
+    handle_stop_signals();
     set_termination_signals_blocked(false);
     Ok(node)
 }
@@ -103,32 +104,80 @@ fn restrict_to_owner(run: RunId) {
     }
 }
 
-/// Set when SIGHUP arrived (it is handled as a termination request).
-static HANGUP_SEEN: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+/// The first of SIGINT, SIGTERM and SIGHUP this process received (0: none yet).
+static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
+/// The handlers of SIGINT and SIGTERM that [`handle_stop_signals`] replaced, where they
+/// were functions (iceoryx2's, in a process with a node): each stop signal is passed on.
+static PASSED_ON: [AtomicUsize; 2] = [AtomicUsize::new(0), AtomicUsize::new(0)];
 
-extern "C" fn on_hangup(_: libc::c_int) {
-    HANGUP_SEEN.store(true, std::sync::atomic::Ordering::Relaxed);
-    // SAFETY: getpid and kill are async-signal-safe; iceoryx2's handler takes SIGTERM.
-    unsafe { libc::kill(libc::getpid(), libc::SIGTERM) };
+extern "C" fn on_stop_signal(signal: libc::c_int) {
+    let _ = STOP_SIGNAL.compare_exchange(0, signal, Ordering::Relaxed, Ordering::Relaxed);
+    // iceoryx2 takes SIGINT and SIGTERM as a termination request (the node's waits
+    // return); SIGHUP it does not know, so it is passed on as a SIGTERM.
+    let (slot, passed) = if signal == libc::SIGINT {
+        (0, libc::SIGINT)
+    } else {
+        (1, libc::SIGTERM)
+    };
+    let previous = PASSED_ON[slot].load(Ordering::Relaxed);
+    if previous != 0 {
+        // SAFETY: only a plain (one-argument) handler function that was installed for
+        // this signal is stored (see `handle_stop_signals`); calling it is what the
+        // kernel would have done.
+        let handler = unsafe {
+            std::mem::transmute::<*const (), extern "C" fn(libc::c_int)>(previous as *const ())
+        };
+        handler(passed);
+    }
 }
 
-/// iceoryx2's handler takes SIGINT and SIGTERM only; SIGHUP, which would end the process
-/// at once and leave its files, becomes a SIGTERM. A process started to ignore it
-/// (`nohup`) goes on ignoring it.
-fn handle_hangup_as_termination() {
-    // SAFETY: the handler only stores to an atomic and calls async-signal-safe functions;
-    // restoring SIG_IGN has no preconditions.
-    unsafe {
-        let previous = libc::signal(libc::SIGHUP, on_hangup as *const () as libc::sighandler_t);
-        if previous == libc::SIG_IGN {
-            libc::signal(libc::SIGHUP, libc::SIG_IGN);
+/// Record which stop signal arrives first ([`stop_signal`]): SIGINT, SIGTERM and SIGHUP
+/// (a closed terminal, a dropped SSH session) no longer end the process at once, they
+/// ask it to stop. In a process with a node the handlers iceoryx2 installed are kept
+/// behind ours, so its waits still return on a stop. A process started to ignore SIGHUP
+/// (`nohup`) goes on ignoring it. It may be called again (every node of a process does).
+pub fn handle_stop_signals() {
+    let ours = on_stop_signal as *const () as libc::sighandler_t;
+    for signal in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+        // SAFETY: sigaction reads and writes the structs we own; the handler only
+        // touches atomics and calls a handler the kernel could have called.
+        unsafe {
+            let mut action: libc::sigaction = std::mem::zeroed();
+            action.sa_sigaction = ours;
+            // No SA_RESTART, as iceoryx2 installs its own: a wait is interrupted.
+            action.sa_flags = 0;
+            libc::sigemptyset(&mut action.sa_mask);
+            let mut previous: libc::sigaction = std::mem::zeroed();
+            if libc::sigaction(signal, &action, &mut previous) != 0 {
+                continue;
+            }
+            let handler = previous.sa_sigaction;
+            if signal == libc::SIGHUP {
+                if handler == libc::SIG_IGN {
+                    libc::sigaction(signal, &previous, std::ptr::null_mut());
+                }
+            } else if handler != libc::SIG_DFL
+                && handler != libc::SIG_IGN
+                && handler != libc::SIG_ERR
+                && handler != ours
+                && previous.sa_flags & libc::SA_SIGINFO == 0
+            {
+                let slot = usize::from(signal != libc::SIGINT);
+                PASSED_ON[slot].store(handler, Ordering::Relaxed);
+            }
         }
     }
 }
 
-/// Whether the stop request was a SIGHUP.
-pub fn hangup_seen() -> bool {
-    HANGUP_SEEN.load(std::sync::atomic::Ordering::Relaxed)
+/// The stop signal that arrived first, by name (`SIGINT`, `SIGTERM`, `SIGHUP`), once
+/// [`handle_stop_signals`] is in place; `None` while none has.
+pub fn stop_signal() -> Option<&'static str> {
+    match STOP_SIGNAL.load(Ordering::Relaxed) {
+        0 => None,
+        libc::SIGINT => Some("SIGINT"),
+        libc::SIGHUP => Some("SIGHUP"),
+        _ => Some("SIGTERM"),
+    }
 }
 
 /// Block (or unblock) SIGINT, SIGTERM and SIGHUP for this thread and the processes it
@@ -278,13 +327,12 @@ pub fn release_domain(run: RunId) -> Result<(), WireError> {
 }
 
 /// Set once a termination request was seen: iceoryx2 reports each signal only once.
-static STOP_SEEN: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+static STOP_SEEN: AtomicBool = AtomicBool::new(false);
 
 /// Whether SIGINT, SIGTERM or SIGHUP has arrived (the node's signal handler records them). Once
 /// true, it stays true.
 pub fn stop_requested(node: &Node<ipc::Service>) -> bool {
-    use std::sync::atomic::Ordering;
-    if STOP_SEEN.load(Ordering::Relaxed) {
+    if STOP_SEEN.load(Ordering::Relaxed) || STOP_SIGNAL.load(Ordering::Relaxed) != 0 {
         return true;
     }
     let requested = node.wait(std::time::Duration::ZERO).is_err();

@@ -710,7 +710,8 @@ mod tests {
     use crate::driver::Target;
     use crate::envs::mountain_car::{self, MountainCar};
     use crate::inprocess::train;
-    use crate::rollout::{run_episode, Provenance};
+    use crate::rollout::run_seeded_episode;
+    use crate::schedule::Slot;
     use crate::seeding::{self, Stream};
 
     fn env() -> MountainCar {
@@ -852,16 +853,15 @@ mod tests {
         let mut env = MountainCar::new(&mountain_car::Config { max_steps: 150 });
         for index in 0..2 {
             let mut actor = GpQ::actor(&learner.snapshot(), ActMode::Explore);
-            let mut reset = seeding::rng(3, Stream::Reset, 0, index);
-            let mut act = seeding::rng(3, Stream::Act, 0, index);
-            let provenance = Provenance {
+            let slot = Slot {
                 worker: 0,
                 index,
                 policy_version: index,
             };
-            let episode = run_episode(&mut env, &mut actor, &mut reset, &mut act, provenance)
+            let episode = run_seeded_episode(&mut env, &mut actor, 3, Stream::Reset, slot)
                 .expect("mountain car cannot fail");
-            learner.learn(&[episode], &mut act).unwrap();
+            let mut rng = seeding::rng(3, Stream::Learn, 0, index);
+            learner.learn(&[episode], &mut rng).unwrap();
             let local = GpQ { model: actor.model };
             assert_eq!(local.parameters(), learner.parameters());
             assert!(learner.basis_size() > 0);
@@ -873,14 +873,12 @@ mod tests {
     fn collected(snapshot: &QModel, index: u64) -> (Episode, Option<QModel>) {
         let mut env = MountainCar::new(&mountain_car::Config { max_steps: 150 });
         let mut actor = GpQ::actor(snapshot, ActMode::Explore);
-        let mut reset = seeding::rng(5, Stream::Reset, 0, index);
-        let mut act = seeding::rng(5, Stream::Act, 0, index);
-        let provenance = Provenance {
+        let slot = Slot {
             worker: 0,
             index,
             policy_version: 0,
         };
-        let episode = run_episode(&mut env, &mut actor, &mut reset, &mut act, provenance)
+        let episode = run_seeded_episode(&mut env, &mut actor, 5, Stream::Reset, slot)
             .expect("mountain car cannot fail");
         (episode, GpQ::into_learned(actor))
     }
