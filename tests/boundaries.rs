@@ -736,3 +736,26 @@ fn malformed_episodes_from_a_stray_publisher_are_refused_and_counted_and_the_run
     assert!(parameters.iter().all(|p| p.is_finite()), "{parameters:?}");
     assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
 }
+
+#[test]
+fn a_service_stopped_with_sigstop_is_continued_and_stops_cleanly_with_the_run() {
+    let scratch = Scratch::new("sigstop");
+    let (launch, run) = long_run(&scratch, "long");
+    let out = launch.out.clone();
+    let worker = wait_for_service(run, "worker", 0, None, Duration::from_secs(5));
+    // SAFETY: kill has no memory-safety preconditions; the pid is this test's run's.
+    unsafe { libc::kill(worker, libc::SIGSTOP) };
+    launch.signal(libc::SIGHUP);
+    let (status, stderr) = launch.finish(Duration::from_secs(20));
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("interrupted (SIGHUP)") && !stderr.contains("did not stop cleanly"),
+        "{stderr}"
+    );
+    assert_stopped_with_checkpoint(&out, "SIGHUP");
+    assert_eq!(
+        processes_of_run(&run.to_string()),
+        Vec::<libc::pid_t>::new()
+    );
+    assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
+}

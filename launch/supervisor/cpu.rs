@@ -116,6 +116,16 @@ fn parse_stat(stat: &str) -> Option<CpuTimes> {
     })
 }
 
+/// Whether process `pid` is stopped (SIGSTOP, a debugger): state `T` or `t` in
+/// `/proc/PID/stat`, the field after the command name.
+pub fn is_stopped(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
+        stat.rfind(')')
+            .and_then(|end| stat[end + 1..].split_whitespace().next())
+            .is_some_and(|state| state == "T" || state == "t")
+    })
+}
+
 /// This process's own CPU time (`getrusage(RUSAGE_SELF)`).
 pub fn own_cpu() -> CpuTimes {
     // SAFETY: an all-zero rusage is a valid value; getrusage writes into it.

@@ -186,14 +186,20 @@ impl<R: Display> Children<R> {
         self.stop_where(|_| true)
     }
 
-    /// Stop the children whose role `chosen` picks: SIGTERM, wait up to the grace period,
-    /// then SIGKILL; every one is reaped. Returns the ones that did not exit cleanly.
+    /// Stop the children whose role `chosen` picks: SIGTERM (and SIGCONT to a stopped
+    /// one), wait up to the grace period, then SIGKILL; every one is reaped. Returns the ones that did not exit cleanly.
     pub fn stop_where(&mut self, chosen: impl Fn(&R) -> bool) -> Vec<String> {
         let (stopping, staying): (Vec<_>, Vec<_>) =
             self.services.drain(..).partition(|s| chosen(&s.role));
         self.services = staying;
         for service in &stopping {
             signal(&service.child, libc::SIGTERM);
+            // A child stopped by SIGSTOP (a debugger, a chaos test) would sit on the
+            // SIGTERM until killed: continued, it stops cleanly. (Only a stopped one: its
+            // SIGCONT would take the SIGTERM's place as iceoryx2's last signal.)
+            if cpu::is_stopped(service.child.id()) {
+                signal(&service.child, libc::SIGCONT);
+            }
         }
         let deadline = Instant::now() + self.grace;
         let mut unclean = Vec::new();
