@@ -295,9 +295,13 @@ check("published = received + lost (discarded ones were never published)",
       f" {summary['stale_episodes']}, dropped {summary['dropped_episodes']}")
 check("no episode arrived twice", summary["duplicate_episodes"] == 0,
       str(summary["duplicate_episodes"]))
-parameters = json.load(open(f"{out}/run/parameters.json"))
-check("every learned parameter is finite", all(math.isfinite(p) for p in parameters),
-      f"{len(parameters)} parameters")
+if summary.get("status") == "stopped":
+    # A stopped run's summary has the accounting so far, and no parameters.json.
+    check("the run was not stopped", False, f"stopped by {summary['stopped']['signal']}")
+else:
+    parameters = json.load(open(f"{out}/run/parameters.json"))
+    check("every learned parameter is finite", all(math.isfinite(p) for p in parameters),
+          f"{len(parameters)} parameters")
 for role in sorted(rss):
     first, second = rss[role]
     if first and second:
