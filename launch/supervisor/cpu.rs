@@ -176,4 +176,29 @@ mod tests {
         assert!(!has_exited(child.id()), "reaped: nothing left to see");
         assert!(own_cpu().total_s() > 0.0);
     }
+
+    #[test]
+    fn a_child_stopped_by_sigstop_is_seen_stopped_until_continued() {
+        let mut child = Command::new("sleep")
+            .arg("30")
+            .spawn()
+            .expect("start sleep");
+        let pid = child.id() as libc::pid_t;
+        assert!(!is_stopped(child.id()));
+        let seen = |stopped: bool| {
+            let deadline = Instant::now() + Duration::from_secs(10);
+            while is_stopped(child.id()) != stopped {
+                assert!(Instant::now() < deadline, "never seen stopped = {stopped}");
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        };
+        // SAFETY: kill has no memory-safety preconditions; the pid is our unreaped child.
+        unsafe { libc::kill(pid, libc::SIGSTOP) };
+        seen(true);
+        // SAFETY: as above.
+        unsafe { libc::kill(pid, libc::SIGCONT) };
+        seen(false);
+        child.kill().expect("kill");
+        child.wait().expect("reap");
+    }
 }
