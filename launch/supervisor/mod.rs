@@ -186,20 +186,28 @@ impl<R: Display> Children<R> {
         self.stop_where(|_| true)
     }
 
-    /// Stop the children whose role `chosen` picks: SIGTERM (and SIGCONT to a stopped
+    /// Stop the children whose role `chosen` picks: SIGTERM (after SIGCONT to a stopped
     /// one), wait up to the grace period, then SIGKILL; every one is reaped. Returns the ones that did not exit cleanly.
     pub fn stop_where(&mut self, chosen: impl Fn(&R) -> bool) -> Vec<String> {
         let (stopping, staying): (Vec<_>, Vec<_>) =
             self.services.drain(..).partition(|s| chosen(&s.role));
         self.services = staying;
+        // A child stopped by SIGSTOP (a debugger, a chaos test) would sit on its SIGTERM
+        // until killed: it is continued first, and given a moment, because iceoryx2 keeps
+        // only the last signal a process caught, and a SIGCONT handled after the SIGTERM
+        // would hide the stop request from iceoryx2's own waits.
+        let mut continued = false;
         for service in &stopping {
-            signal(&service.child, libc::SIGTERM);
-            // A child stopped by SIGSTOP (a debugger, a chaos test) would sit on the
-            // SIGTERM until killed: continued, it stops cleanly. (Only a stopped one: its
-            // SIGCONT would take the SIGTERM's place as iceoryx2's last signal.)
             if cpu::is_stopped(service.child.id()) {
                 signal(&service.child, libc::SIGCONT);
+                continued = true;
             }
+        }
+        if continued {
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        for service in &stopping {
+            signal(&service.child, libc::SIGTERM);
         }
         let deadline = Instant::now() + self.grace;
         let mut unclean = Vec::new();

@@ -291,10 +291,11 @@ impl<F> Service<'_, F> {
                 .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, HOUSEKEEPING)
                 .map_err(|e| WireError::ipc("wait on the waitset", e))?;
             self.snapshots.update_connections()?;
-            if matches!(
-                outcome,
-                WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest
-            ) {
+            // Any handled signal interrupts the wait (a SIGCONT after SIGSTOP too): only a
+            // stop request ends the run.
+            let interrupted_by_stop =
+                outcome == WaitSetRunResult::Interrupt && run::stop_requested(self.node);
+            if interrupted_by_stop || outcome == WaitSetRunResult::TerminationRequest {
                 return Ok(false);
             }
         }
