@@ -700,6 +700,11 @@ fn malformed_episodes_from_a_stray_publisher_are_refused_and_counted_and_the_run
             let reached = sender.send_copy(*header, values).expect(what);
             assert_eq!(reached, 1, "{what}: the learner is the one receiver");
         }
+        // A receiver reaches a sender's samples only while the sender lives: the stray
+        // stays until the learner has made a few more updates (each takes every sample
+        // waiting).
+        let rows = metric_steps(&out).len();
+        wait_for_rows(&out, rows + 5, Duration::from_secs(60));
     }
     let (status, stderr) = launch.finish(Duration::from_secs(180));
     assert!(status.success(), "{stderr}");
@@ -739,7 +744,7 @@ fn malformed_episodes_from_a_stray_publisher_are_refused_and_counted_and_the_run
 
 #[test]
 #[ignore = "fails about 1 run in 3: a continued worker sometimes outlives the grace period \
-            (not yet understood); without SIGCONT it fails every time"]
+            (not yet understood); without SIGCONT it failed"]
 fn a_service_stopped_with_sigstop_is_continued_and_stops_cleanly_with_the_run() {
     let scratch = Scratch::new("sigstop");
     let (launch, run) = long_run(&scratch, "long");
