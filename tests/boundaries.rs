@@ -743,7 +743,7 @@ fn malformed_episodes_from_a_stray_publisher_are_refused_and_counted_and_the_run
 }
 
 #[test]
-#[ignore = "fails about 1 run in 3: a continued worker sometimes outlives the grace period \
+#[ignore = "failed 1 of 3 runs: a continued worker sometimes outlives the grace period \
             (not yet understood); without SIGCONT it failed"]
 fn a_service_stopped_with_sigstop_is_continued_and_stops_cleanly_with_the_run() {
     let scratch = Scratch::new("sigstop");
