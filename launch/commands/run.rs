@@ -68,6 +68,9 @@ pub struct RunArgs {
     /// A TOML file merged over the preset.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Rollout hosts that join this run (`--listen`).
+    #[command(flatten)]
+    pub listen: crate::commands::join::ListenArgs,
 }
 
 impl RunArgs {
@@ -86,7 +89,7 @@ impl RunArgs {
     }
 }
 
-pub fn run(args: RunArgs) -> Result<()> {
+pub fn run(mut args: RunArgs) -> Result<()> {
     // A file that grows past the size limit (`ulimit -f`) fails its write (EFBIG) instead
     // of killing the process (SIGXFSZ): the run then stops with the reason and keeps its
     // last good checkpoint. The services inherit the ignored signal.
@@ -96,6 +99,15 @@ pub fn run(args: RunArgs) -> Result<()> {
     // summary that says so, from here on (a run with services hands them on to the
     // launcher's node as it is made).
     wire_run::handle_stop_signals();
+    let remote = args.listen.remote_hosts(args.workers)?;
+    if let Some((_, total)) = &remote {
+        if args.inprocess || args.resume.is_some() {
+            return Err(bad_input(
+                "--listen runs services afresh: drop --inprocess and --resume",
+            ));
+        }
+        args.workers = Some(*total);
+    }
     let (config, out, resume) = match (&args.preset, &args.resume) {
         (Some(preset), None) => {
             let config = config::resolve(preset, &args.overrides())?;
@@ -136,7 +148,8 @@ pub fn run(args: RunArgs) -> Result<()> {
     let summary = if args.inprocess {
         run_inprocess(config, &out, resume.is_some())?
     } else {
-        crate::supervisor::run::run_services(&config, &out, args.spin_us, resume)?
+        let remote = remote.map(|(hosts, _)| hosts);
+        crate::supervisor::run::run_services(&config, &out, args.spin_us, resume, remote)?
     };
     if let Some(stopped) = &summary.stopped {
         let at = stopped.checkpoint_update.map_or_else(

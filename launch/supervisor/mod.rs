@@ -9,6 +9,9 @@
 
 pub mod cpu;
 mod fleet;
+#[cfg(feature = "bridge")]
+pub mod join;
+pub mod remote;
 pub mod run;
 mod tally;
 
@@ -162,6 +165,12 @@ impl<R: Display> Children<R> {
         Ok(())
     }
 
+    /// The process ids of the running children (`gprl bench bridge` reads their CPU time).
+    #[cfg(feature = "bridge")]
+    pub fn pids(&self) -> Vec<u32> {
+        self.services.iter().map(|s| s.child.id()).collect()
+    }
+
     /// Reap the children that exited since the last look; they are no longer children.
     pub fn reap(&mut self) -> Result<Vec<Exit<R>>> {
         let mut exits = Vec::new();
@@ -189,6 +198,16 @@ impl<R: Display> Children<R> {
     /// Stop the children whose role `chosen` picks: SIGTERM (after SIGCONT to a stopped
     /// one), wait up to the grace period, then SIGKILL; every one is reaped. Returns the ones that did not exit cleanly.
     pub fn stop_where(&mut self, chosen: impl Fn(&R) -> bool) -> Vec<String> {
+        self.stop_where_within(chosen, self.grace)
+    }
+
+    /// [`Self::stop_where`] with a grace period of its own (a bridge that waits for its
+    /// rollout hosts to close needs longer than a worker).
+    pub fn stop_where_within(
+        &mut self,
+        chosen: impl Fn(&R) -> bool,
+        grace: Duration,
+    ) -> Vec<String> {
         let (stopping, staying): (Vec<_>, Vec<_>) =
             self.services.drain(..).partition(|s| chosen(&s.role));
         self.services = staying;
@@ -209,7 +228,7 @@ impl<R: Display> Children<R> {
         for service in &stopping {
             signal(&service.child, libc::SIGTERM);
         }
-        let deadline = Instant::now() + self.grace;
+        let deadline = Instant::now() + grace;
         let mut unclean = Vec::new();
         for mut service in stopping {
             let status = loop {
