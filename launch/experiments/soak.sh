@@ -197,8 +197,8 @@ while kill -0 "$launcher" 2>/dev/null; do
     if [ "$chaos" = 1 ]; then strike '^(learner|worker-|sim-)'; else strike '^worker-'; fi
     next_kill=$(next_fault "$now")
   fi
-  # Long past the planned duration with the target not reached: stop the run (it then
-  # writes no summary; the samples still tell the story).
+  # Long past the planned duration with the target not reached: stop the run (its
+  # summary then says `stopped` and the checks fail; the samples still tell the story).
   if [ "$stopping" = 0 ] && [ "$now" -ge "$give_up_s" ]; then
     echo "soak: the run is still going after ${give_up_s}s: stopping it"
     kill -INT "$launcher" 2>/dev/null || true
@@ -295,9 +295,13 @@ check("published = received + lost (discarded ones were never published)",
       f" {summary['stale_episodes']}, dropped {summary['dropped_episodes']}")
 check("no episode arrived twice", summary["duplicate_episodes"] == 0,
       str(summary["duplicate_episodes"]))
-parameters = json.load(open(f"{out}/run/parameters.json"))
-check("every learned parameter is finite", all(math.isfinite(p) for p in parameters),
-      f"{len(parameters)} parameters")
+if summary.get("status") == "stopped":
+    # A stopped run's summary has the accounting so far, and no parameters.json.
+    check("the run was not stopped", False, f"stopped by {summary['stopped']['signal']}")
+else:
+    parameters = json.load(open(f"{out}/run/parameters.json"))
+    check("every learned parameter is finite", all(math.isfinite(p) for p in parameters),
+          f"{len(parameters)} parameters")
 for role in sorted(rss):
     first, second = rss[role]
     if first and second:

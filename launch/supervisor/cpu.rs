@@ -116,6 +116,16 @@ fn parse_stat(stat: &str) -> Option<CpuTimes> {
     })
 }
 
+/// Whether process `pid` is stopped (SIGSTOP, a debugger): state `T` or `t` in
+/// `/proc/PID/stat`, the field after the command name.
+pub fn is_stopped(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
+        stat.rfind(')')
+            .and_then(|end| stat[end + 1..].split_whitespace().next())
+            .is_some_and(|state| state == "T" || state == "t")
+    })
+}
+
 /// This process's own CPU time (`getrusage(RUSAGE_SELF)`).
 pub fn own_cpu() -> CpuTimes {
     // SAFETY: an all-zero rusage is a valid value; getrusage writes into it.
@@ -165,5 +175,30 @@ mod tests {
         assert!(times.total_s() > 0.05, "{times:?}");
         assert!(!has_exited(child.id()), "reaped: nothing left to see");
         assert!(own_cpu().total_s() > 0.0);
+    }
+
+    #[test]
+    fn a_child_stopped_by_sigstop_is_seen_stopped_until_continued() {
+        let mut child = Command::new("sleep")
+            .arg("30")
+            .spawn()
+            .expect("start sleep");
+        let pid = child.id() as libc::pid_t;
+        assert!(!is_stopped(child.id()));
+        let seen = |stopped: bool| {
+            let deadline = Instant::now() + Duration::from_secs(10);
+            while is_stopped(child.id()) != stopped {
+                assert!(Instant::now() < deadline, "never seen stopped = {stopped}");
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        };
+        // SAFETY: kill has no memory-safety preconditions; the pid is our unreaped child.
+        unsafe { libc::kill(pid, libc::SIGSTOP) };
+        seen(true);
+        // SAFETY: as above.
+        unsafe { libc::kill(pid, libc::SIGCONT) };
+        seen(false);
+        child.kill().expect("kill");
+        child.wait().expect("reap");
     }
 }
