@@ -576,6 +576,10 @@ fn hostile_episodes(run: RunId) -> Vec<(&'static str, EpisodeHeader, Vec<f64>)> 
         total_return: -2.0,
         env_seed: 0,
         terminated: 1,
+        // No learner's ticket: the stray process knows no allotment.
+        epoch: 0,
+        incarnation: 0,
+        slot: 0,
     };
     // Three states, two actions, two rewards.
     let values = vec![0.1, 0.0, 0.2, 0.1, 0.3, 0.2, 1.0, -1.0, -1.0, -1.0];
