@@ -158,7 +158,10 @@ fn supervise(
         // rejoined slot is a new incarnation, whose share replaces its predecessor's
         // (docs/design.md §3.2).
         let mut worker_args = which;
-        worker_args.extend(["--incarnation".into(), incarnation_of(first_episode).to_string()]);
+        worker_args.extend([
+            "--incarnation".into(),
+            incarnation_of(first_episode).to_string(),
+        ]);
         children.spawn(Role::Worker(worker), "worker", &service, &worker_args)?;
     }
     let end = loop {

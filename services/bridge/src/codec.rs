@@ -132,7 +132,9 @@ pub fn decode_snapshot(message: &[u8]) -> Result<(SnapshotHeader, &[u8]), Bridge
         shares: reader.u32()?,
     };
     let rest = reader.rest();
-    let expected = header.len.checked_add(allotment_bytes(header.shares) as u64);
+    let expected = header
+        .len
+        .checked_add(allotment_bytes(header.shares) as u64);
     if expected != Some(rest.len() as u64) {
         return Err(BridgeError::Malformed {
             what: "snapshot",
@@ -397,7 +399,10 @@ mod tests {
         let (back, payload) = decode_snapshot(&bytes).unwrap();
         assert_eq!((back, payload), (header, &sample[..]));
         assert!(decode_snapshot(&bytes[..bytes.len() - 1]).is_err());
-        let no_allotment = SnapshotHeader { shares: 0, ..header };
+        let no_allotment = SnapshotHeader {
+            shares: 0,
+            ..header
+        };
         assert!(decode_snapshot(&encode_snapshot(&no_allotment, &sample)).is_err());
         assert!(decode_episode(&bytes).is_err(), "a snapshot is no episode");
     }
