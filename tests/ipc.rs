@@ -84,10 +84,13 @@ fn three_workers_learn_the_pole_and_every_episode_arrives_once() {
     );
     assert_eq!(count(&trained, "workers"), 3);
     assert_eq!(count(&trained, "gradient_steps"), 30);
-    // GP-REINFORCE is on-policy: it used exactly E per step and counted the rest as stale.
+    // GP-REINFORCE is on-policy: every update learned from exactly the E episodes it
+    // allotted, and in a run without faults none is stale or written off.
     let episodes = count(&trained, "episodes");
     assert_eq!(episodes, 30 * 4);
-    assert!(episodes + count(&trained, "stale_episodes") <= count(&trained, "episodes_received"));
+    assert_eq!(count(&trained, "stale_episodes"), 0);
+    assert_eq!(count(&trained, "written_off_episodes"), 0);
+    assert!(episodes <= count(&trained, "episodes_received"));
 }
 
 fn assert_same_parameters(multi: &[f64], single: &[f64]) {

@@ -9,9 +9,9 @@ Run it with the Python of gprl's gymnasium virtual environment (launch/setup-gym
 makes it and target/release/gprl). Every variant acts with the same trivial policy: an
 action drawn from N(0, 0.5²) per component, clipped to the action space (for gprl:
 REINFORCE's linear Gaussian policy with zero weights and a learning rate of 1e-12, so it
-never moves; gprl's rate counts the env-steps its simulators delivered, including the
-episodes REINFORCE drops as stale). Every variant counts transitions: gymnasium's vector envs reset in the same
-step (AutoresetMode.SAME_STEP), as gprl's simulators do.
+never moves; gprl's rate counts the env-steps its simulators delivered to the learner,
+including any it received beyond its target). Every variant counts transitions: gymnasium's
+vector envs reset in the same step (AutoresetMode.SAME_STEP), as gprl's simulators do.
 
 The classic-control env is Pendulum-v1: the trivial policy goes through REINFORCE, which
 takes Box actions (CartPole's are Discrete).
@@ -222,8 +222,9 @@ def steady_rate(metrics):
 
 def gprl_run(gprl, preset, scratch, workers, per_worker, inprocess, episodes):
     """Env-steps/s of one gprl run (services, or --inprocess)."""
-    # REINFORCE drops the episodes in flight at an update as stale (on-policy); a batch of
-    # 8 x W x K episodes keeps that share small, and the rate below counts them back in.
+    # REINFORCE is on-policy: a worker starts its share of a batch, then waits for the
+    # update (docs/design.md §3.2); a batch of 8 x W x K episodes, 8 per environment,
+    # keeps that wait a small part of the time.
     per_step = max(8 * workers * per_worker, 32)
     episodes = max(episodes, 6 * per_step)
     episodes += -episodes % per_step
@@ -257,7 +258,8 @@ def gprl_run(gprl, preset, scratch, workers, per_worker, inprocess, episodes):
     with open(os.path.join(out, "summary.json")) as f:
         summary = json.load(f)
     # Env-steps the simulators delivered: the learner's rate scaled by received / used
-    # episodes (the policy never moves, so a stale episode is as long as a used one).
+    # episodes (the policy never moves, so an episode past the target is as long as a
+    # used one).
     delivered = summary.get("episodes_received", summary["episodes"]) / summary["episodes"]
     if inprocess:
         delivered = 1.0

@@ -180,8 +180,8 @@ impl Queue {
     }
 }
 
-/// Learn from the workers' episodes until stopped by SIGINT or SIGTERM, with the run's
-/// [`Cadence`]; `evaluator` judges the greedy policy, `finished` runs once, when the
+/// Learn from the workers' episodes until a stop signal (SIGINT, SIGTERM, SIGHUP), with
+/// the run's [`Cadence`]; `evaluator` judges the greedy policy, `finished` runs once, when the
 /// target is reached (save the parameters).
 pub fn learn<L: Learner>(
     learner: &mut L,

@@ -75,7 +75,7 @@ pub enum SimError {
 /// How long to sleep on the event service at most before looking for a stop request.
 const BLOCK: Duration = Duration::from_millis(100);
 
-/// Serve requests for `envs` until SIGINT or SIGTERM.
+/// Serve requests for `envs` until a stop signal (SIGINT, SIGTERM, SIGHUP).
 pub fn serve(envs: Vec<Box<dyn Environment>>, options: SimOptions) -> Result<SimStats, SimError> {
     let mut sim = Simulator::new(envs, options)?;
     let node = run::node(options.run, &format!("sim-{}", options.worker))?;

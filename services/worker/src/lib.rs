@@ -185,7 +185,8 @@ impl Serving {
     }
 }
 
-/// Collect episodes with the learner `L`'s actors until SIGINT or SIGTERM.
+/// Collect episodes with the learner `L`'s actors until a stop signal (SIGINT, SIGTERM,
+/// SIGHUP).
 pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerError> {
     let node = run::node(options.run, &format!("worker-{}", options.worker))?;
     let names = ServiceNames::new(options.run);
