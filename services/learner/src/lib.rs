@@ -8,7 +8,7 @@
 //!
 //! - It waits for E episodes per update (E = the algorithm's `episodes_per_update`).
 //!   Off-policy learners take the first E to arrive, from any workers. On-policy ones
-//!   allot the E episodes of each version to the workers as they publish it ([`allotted`]):
+//!   allot the E episodes of each version to the workers as they publish it (`allotted.rs`):
 //!   the batch is exactly the episodes started with the version, whatever order they
 //!   finish in; an episode outside the allotment is counted as stale.
 //! - In deterministic mode it consumes episodes in the [`Schedule`]'s order, holding
