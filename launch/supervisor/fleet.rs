@@ -31,7 +31,9 @@ const FAULT_WINDOW: Duration = Duration::from_secs(10);
 /// numbers them).
 const EPISODE_RANGE_BITS: u32 = 32;
 
-/// Which start of its worker slot a simulator numbering from `first_episode` belongs to.
+/// Which start of its worker slot a simulator numbering from `first_episode` belongs to
+/// (a joined host's worker learns it this way: the learner host gives out the ranges).
+#[cfg(feature = "bridge")]
 pub fn incarnation_of(first_episode: u64) -> u64 {
     first_episode >> EPISODE_RANGE_BITS
 }
