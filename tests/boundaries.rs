@@ -365,31 +365,13 @@ fn sighup_stops_the_run_like_sigterm_with_a_checkpoint_and_nothing_left_behind()
     // Started the way `nohup` starts it (SIGHUP ignored), a run lives through a SIGHUP.
     let out = scratch.path("nohup");
     let preset = scratch.preset("nohup", POLE);
-    let mut command = Command::new(GPRL);
-    command
-        .args([
-            "run",
-            &preset,
-            "--workers",
-            "2",
-            "--steps",
-            "1000000",
-            "--out",
-        ])
-        .arg(&out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped());
-    // SAFETY: signal is async-signal-safe; it sets the child's disposition only.
-    unsafe {
-        command.pre_exec(|| {
-            libc::signal(libc::SIGHUP, libc::SIG_IGN);
-            Ok(())
-        });
-    }
-    let launch = Launch {
-        child: command.spawn().expect("start gprl"),
-        out: out.clone(),
-    };
+    let launch = Launch::start_with_disposition(
+        &preset,
+        &out,
+        &["--workers", "2", "--steps", "1000000"],
+        libc::SIGHUP,
+        libc::SIG_IGN,
+    );
     let run = launch.run_id(Duration::from_secs(30));
     wait_for_rows(&out, 3, Duration::from_secs(60));
     launch.signal(libc::SIGHUP);
@@ -445,25 +427,13 @@ fn an_inprocess_run_stops_on_each_signal_with_a_checkpoint_and_a_stopped_summary
         (libc::SIGTERM, "SIGTERM"),
     ] {
         let out = scratch.path(name);
-        let mut command = Command::new(GPRL);
-        command
-            .args(["run", &preset, "--inprocess", "--steps", "1000000", "--out"])
-            .arg(&out)
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped());
-        // A test binary started in the background by a non-interactive shell inherits
-        // SIGINT ignored; a user's run in a terminal takes the default.
-        // SAFETY: signal is async-signal-safe; it sets the child's disposition only.
-        unsafe {
-            command.pre_exec(|| {
-                libc::signal(libc::SIGINT, libc::SIG_DFL);
-                Ok(())
-            });
-        }
-        let launch = Launch {
-            child: command.spawn().expect("start gprl"),
-            out: out.clone(),
-        };
+        let launch = Launch::start_with_disposition(
+            &preset,
+            &out,
+            &["--inprocess", "--steps", "1000000"],
+            libc::SIGINT,
+            libc::SIG_DFL,
+        );
         wait_for_rows(&out, 3, Duration::from_secs(60));
         launch.signal(signal);
         let (status, stderr) = launch.finish(Duration::from_secs(10));

@@ -74,6 +74,40 @@ impl Launch {
         }
     }
 
+    /// As [`Launch::start`], with `signal`'s disposition set in the launcher before it
+    /// starts: `libc::SIG_IGN` as `nohup` leaves SIGHUP, `libc::SIG_DFL` as a terminal
+    /// leaves SIGINT (a test binary started in the background by a non-interactive shell
+    /// inherits SIGINT ignored). Its stdout is not kept.
+    pub fn start_with_disposition(
+        preset: &str,
+        out: &Path,
+        args: &[&str],
+        signal: libc::c_int,
+        disposition: libc::sighandler_t,
+    ) -> Self {
+        use std::os::unix::process::CommandExt;
+        let mut command = Command::new(GPRL);
+        command
+            .arg("run")
+            .arg(preset)
+            .arg("--out")
+            .arg(out)
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        // SAFETY: signal is async-signal-safe; it sets the child's disposition only.
+        unsafe {
+            command.pre_exec(move || {
+                libc::signal(signal, disposition);
+                Ok(())
+            });
+        }
+        Self {
+            child: command.spawn().expect("start gprl"),
+            out: out.to_owned(),
+        }
+    }
+
     /// Wait for the launcher to exit (at most `limit`); its status and stderr.
     pub fn finish(mut self, limit: Duration) -> (ExitStatus, String) {
         let deadline = Instant::now() + limit;
