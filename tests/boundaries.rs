@@ -395,6 +395,12 @@ fn sighup_stops_the_run_like_sigterm_with_a_checkpoint_and_nothing_left_behind()
     assert_stopped_with_checkpoint(&out, "SIGINT");
 }
 
+/// The state letter of process `pid` (`R`, `S`, `T`, …) from `/proc/PID/stat`.
+fn process_state(pid: libc::pid_t) -> Option<char> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    stat[stat.rfind(')')? + 1..].trim_start().chars().next()
+}
+
 /// `out` holds a run that `signal` stopped: its summary says so and has the counters of
 /// the last update in `metrics.csv`, which its checkpoint holds too (so `--resume`
 /// continues from there); no `parameters.json` (a finished run's).
@@ -717,28 +723,36 @@ fn malformed_episodes_from_a_stray_publisher_are_refused_and_counted_and_the_run
 }
 
 #[test]
-#[ignore = "failed 1 of 3 runs: a continued worker sometimes outlives the grace period \
-            (not yet understood); without SIGCONT it failed"]
 fn a_service_stopped_with_sigstop_is_continued_and_stops_cleanly_with_the_run() {
     let scratch = Scratch::new("sigstop");
-    let (launch, run) = long_run(&scratch, "long");
-    let out = launch.out.clone();
-    let worker = wait_for_service(run, "worker", 0, None, Duration::from_secs(5));
-    // SAFETY: kill has no memory-safety preconditions; the pid is this test's run's.
-    unsafe { libc::kill(worker, libc::SIGSTOP) };
-    launch.signal(libc::SIGHUP);
-    let (status, stderr) = launch.finish(Duration::from_secs(20));
-    assert_eq!(status.code(), Some(1), "{stderr}");
-    assert!(
-        stderr.contains("interrupted (SIGHUP)") && !stderr.contains("did not stop cleanly"),
-        "{stderr}"
-    );
-    assert_stopped_with_checkpoint(&out, "SIGHUP");
-    assert_eq!(
-        processes_of_run(&run.to_string()),
-        Vec::<libc::pid_t>::new()
-    );
-    assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
+    // Stopped, and stopping: the run ends the moment after the SIGSTOP was sent, while
+    // the stop may still be pending (the worker has not run since), its state reading
+    // running.
+    for (name, wait_until_stopped) in [("stopped", true), ("stopping", false)] {
+        let (launch, run) = long_run(&scratch, name);
+        let out = launch.out.clone();
+        let worker = wait_for_service(run, "worker", 0, None, Duration::from_secs(5));
+        // SAFETY: kill has no memory-safety preconditions; the pid is this test's run's.
+        unsafe { libc::kill(worker, libc::SIGSTOP) };
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while wait_until_stopped && process_state(worker) != Some('T') {
+            assert!(Instant::now() < deadline, "worker {worker} never stopped");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        launch.signal(libc::SIGHUP);
+        let (status, stderr) = launch.finish(Duration::from_secs(20));
+        assert_eq!(status.code(), Some(1), "{name}: {stderr}");
+        assert!(
+            stderr.contains("interrupted (SIGHUP)") && !stderr.contains("did not stop cleanly"),
+            "{name}: {stderr}"
+        );
+        assert_stopped_with_checkpoint(&out, "SIGHUP");
+        assert_eq!(
+            processes_of_run(&run.to_string()),
+            Vec::<libc::pid_t>::new()
+        );
+        assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
+    }
 }
 
 #[test]

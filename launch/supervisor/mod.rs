@@ -212,15 +212,16 @@ impl<R: Display> Children<R> {
             self.services.drain(..).partition(|s| chosen(&s.role));
         self.services = staying;
         // A child stopped by SIGSTOP (a debugger, a chaos test) would sit on its SIGTERM
-        // until killed: it is continued first, and given a moment, because iceoryx2 keeps
-        // only the last signal a process caught, and a SIGCONT handled after the SIGTERM
-        // would hide the stop request from iceoryx2's own waits.
+        // until killed: every child is continued first. Not only those whose state reads
+        // stopped: a SIGSTOP sent a moment ago to a child that has not run since is still
+        // pending, its state reads running, and it would stop after the SIGTERM; a SIGCONT
+        // discards a pending stop. One that was stopped is given a moment, because
+        // iceoryx2 keeps only the last signal a process caught, and a SIGCONT handled
+        // after the SIGTERM would hide the stop request from iceoryx2's own waits.
         let mut continued = false;
         for service in &stopping {
-            if cpu::is_stopped(service.child.id()) {
-                signal(&service.child, libc::SIGCONT);
-                continued = true;
-            }
+            continued |= cpu::is_stopped(service.child.id());
+            signal(&service.child, libc::SIGCONT);
         }
         if continued {
             std::thread::sleep(Duration::from_millis(100));

@@ -230,15 +230,7 @@ pub fn long_run(scratch: &Scratch, name: &str) -> (Launch, RunId) {
         &["--workers", "2", "--steps", "1000000"],
     );
     let run = launch.run_id(Duration::from_secs(30));
-    let metrics = scratch.path(name).join("metrics.csv");
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count()) < 3 {
-        assert!(
-            Instant::now() < deadline,
-            "the run never reported an update"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_for_rows(&scratch.path(name), 3, Duration::from_secs(30));
     (launch, run)
 }
 
