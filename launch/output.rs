@@ -19,7 +19,7 @@ use crate::config::RunConfig;
 use crate::report::data::parse_metrics;
 
 const METRICS_HEADER: &str =
-    "step,episodes,env_steps,wall_s,mean_return,mean_steps,basis_size,eval_mean_return,eval_mean_steps";
+    "step,episodes,env_steps,wall_s,mean_return,mean_steps,basis_size,eval_mean_return,eval_mean_steps,oldest_policy_version,newest_policy_version";
 
 /// The learner's checkpoint inside a run's directory.
 pub const CHECKPOINT_FILE: &str = "checkpoint.bin";
@@ -135,18 +135,6 @@ pub struct Stopped {
     /// The update the checkpoint holds (null: none was written), where `gprl run
     /// --resume DIR` continues.
     pub checkpoint_update: Option<u64>,
-}
-
-/// The counters of a run stopped before its first update.
-pub fn no_updates(basis_size: usize) -> UpdateStats {
-    UpdateStats {
-        updates: 0,
-        episodes: 0,
-        env_steps: 0,
-        mean_return: 0.0,
-        mean_steps: 0.0,
-        basis_size,
-    }
 }
 
 /// The `summary.json` in `dir` of a run that reached its target: `None` when there is
@@ -275,14 +263,20 @@ impl RunOutput {
         self.dir.join(CHECKPOINT_FILE)
     }
 
-    /// Append one metrics row; the evaluation columns stay empty when none ran.
+    /// Append one metrics row; the evaluation columns stay empty when none ran, the
+    /// policy versions when they are not known (a row restored from a checkpoint).
     pub fn row(&mut self, stats: &UpdateStats, eval: Option<&Evaluation>) -> Result<()> {
         let (eval_return, eval_steps) = eval.map_or((String::new(), String::new()), |e| {
             (e.mean_return.to_string(), e.mean_steps.to_string())
         });
+        let (oldest, newest) = stats
+            .policy_versions
+            .map_or((String::new(), String::new()), |v| {
+                (v.oldest.to_string(), v.newest.to_string())
+            });
         writeln!(
             self.metrics,
-            "{},{},{},{:.3},{},{},{},{eval_return},{eval_steps}",
+            "{},{},{},{:.3},{},{},{},{eval_return},{eval_steps},{oldest},{newest}",
             stats.updates,
             stats.episodes,
             stats.env_steps,

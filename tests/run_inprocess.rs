@@ -63,6 +63,12 @@ fn a_run_leaves_config_metrics_summary_and_parameters() {
     assert_eq!(rows[2][0], "3");
     assert!(!rows[2][7].is_empty(), "evaluated every 3 updates");
     assert!(rows[0][7].is_empty());
+    // In process, every episode is collected with the policy of the update before.
+    for row in &rows {
+        let step: u64 = row[0].parse().expect("step");
+        let versions = (row[9].parse::<u64>(), row[10].parse::<u64>());
+        assert_eq!(versions, (Ok(step - 1), Ok(step - 1)), "{row:?}");
+    }
 
     let summary = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
     let summary: serde_json::Value = serde_json::from_str(&summary).expect("summary is JSON");

@@ -18,7 +18,7 @@ use gprl_wire::run as wire_run;
 
 use crate::config::{self, Overrides, RunConfig};
 use crate::exit::bad_input;
-use crate::output::{finished_summary, no_updates, RunOutput, Summary, CHECKPOINT_FILE, RUN_FILES};
+use crate::output::{finished_summary, RunOutput, Summary, CHECKPOINT_FILE, RUN_FILES};
 use crate::progress::Progress;
 
 #[derive(Args)]
@@ -434,7 +434,7 @@ impl AlgorithmVisitor for InProcess<'_> {
             }
             // Stopped by a signal between updates; the driver checkpointed the last one.
             Ended::Stopped(last) => {
-                let last = last.unwrap_or_else(|| no_updates(learner.basis_size()));
+                let last = last.unwrap_or_else(|| UpdateStats::none(learner.basis_size()));
                 let wall_s = files.output.wall_s();
                 let summary = Summary::new(&config, true, &last, None, wall_s);
                 let signal = wire_run::stop_signal().unwrap_or("SIGTERM");

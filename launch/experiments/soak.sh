@@ -284,10 +284,26 @@ if published is not None and received is not None:
           f" (kills: {len(kills)}, worker_restarts: {summary.get('worker_restarts')})")
 reached = summary["gradient_steps"] if target_kind == "steps" else summary["episodes"]
 check(f"the run reached its target of {target} {target_kind}", reached >= target, str(reached))
-steps = [int(row["step"]) for row in csv.DictReader(open(f"{out}/run/metrics.csv"))]
+metrics = list(csv.DictReader(open(f"{out}/run/metrics.csv")))
+steps = [int(row["step"]) for row in metrics]
 check("every update has exactly one metrics row",
       steps == list(range(1, summary["gradient_steps"] + 1)),
       f"{len(steps)} rows for {summary['gradient_steps']} updates")
+# Each row names the oldest and newest policy version among its update's episodes (empty
+# for a row restored from a checkpoint). An on-policy update learns from exactly the
+# version before it; an off-policy one from any, and its lag is printed.
+versions = [(int(r["step"]), int(r["oldest_policy_version"]), int(r["newest_policy_version"]))
+            for r in metrics if r.get("oldest_policy_version")]
+if summary["algorithm"] in ("reinforce", "gp-reinforce"):
+    mixed = [v for v in versions if not v[1] == v[2] == v[0] - 1]
+    check("no update used episodes of two versions, or of another than the one before it",
+          bool(versions) and not mixed,
+          f"{len(versions)} rows with versions, {len(mixed)} otherwise"
+          + (f", first: update {mixed[0][0]} used versions {mixed[0][1]}-{mixed[0][2]}"
+             if mixed else ""))
+elif versions:
+    print(f"policy lag (update - 1 - oldest version of its episodes): max "
+          f"{max(s - 1 - o for s, o, _ in versions)} over {len(versions)} updates")
 lost, discarded = summary["lost_episodes"], summary["discarded_episodes"]
 check("published = received + lost (discarded ones were never published)",
       published == received + lost,

@@ -39,7 +39,7 @@ use super::fleet::{Fleet, Replaced, Role, GRACE};
 use super::remote::RemoteHosts;
 use super::tally::{LearnerCounts, Tally};
 use crate::config::RunConfig;
-use crate::output::{no_updates, RunOutput, Summary};
+use crate::output::{RunOutput, Summary};
 use crate::progress::Progress;
 
 /// The file in the output directory that holds the run's id.
@@ -241,7 +241,7 @@ fn supervise(
         .context("the learner stopped without its closing report")?;
     let last = stats
         .or_else(|| finished.map(|f| f.stats()))
-        .unwrap_or_else(|| no_updates(closing.basis_size as usize));
+        .unwrap_or_else(|| UpdateStats::none(closing.basis_size as usize));
     let eval = finished.and_then(|f| f.evaluation());
     let learned = tally.learner_banked.plus(&LearnerCounts::of(&closing));
     let (published, discarded) = tally.worker_totals();

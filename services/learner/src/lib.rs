@@ -265,14 +265,7 @@ pub fn learn<L: Learner>(
     while let Some(_sample) = episodes.receive()? {
         service.counts.received += 1;
     }
-    let last = last.unwrap_or(UpdateStats {
-        updates: 0,
-        episodes: 0,
-        env_steps: 0,
-        mean_return: 0.0,
-        mean_steps: 0.0,
-        basis_size: learner.basis_size(),
-    });
+    let last = last.unwrap_or_else(|| UpdateStats::none(learner.basis_size()));
     service.report(&last, ReportKind::Closing, None)?;
     Ok(last)
 }
@@ -451,6 +444,9 @@ impl<F> Service<'_, F> {
             written_off: counts.written_off,
             wall_s: self.started.elapsed().as_secs_f64(),
             kind,
+            versions_known: stats.policy_versions.is_some().into(),
+            oldest_policy_version: stats.policy_versions.map_or(0, |v| v.oldest),
+            newest_policy_version: stats.policy_versions.map_or(0, |v| v.newest),
             ..LearnerReport::default()
         };
         let header = ReportHeader {

@@ -39,9 +39,45 @@ pub struct UpdateStats {
     /// Mean length of this update's episodes.
     pub mean_steps: f64,
     pub basis_size: usize,
+    /// The oldest and the newest policy version among this update's episodes: an
+    /// on-policy update learns from one version (the one before it), an off-policy one
+    /// from any. Not kept in checkpoints (`None` for counters restored from one).
+    #[serde(skip)]
+    pub policy_versions: Option<PolicyVersions>,
+}
+
+/// The range of policy versions an update's episodes were collected with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PolicyVersions {
+    pub oldest: u64,
+    pub newest: u64,
+}
+
+impl PolicyVersions {
+    /// The range of `batch`'s versions (`None` for an empty batch).
+    pub fn of(batch: &[Episode]) -> Option<Self> {
+        let versions = batch.iter().map(|episode| episode.policy_version);
+        Some(Self {
+            oldest: versions.clone().min()?,
+            newest: versions.max()?,
+        })
+    }
 }
 
 impl UpdateStats {
+    /// The counters before the first update.
+    pub fn none(basis_size: usize) -> Self {
+        Self {
+            updates: 0,
+            episodes: 0,
+            env_steps: 0,
+            mean_return: 0.0,
+            mean_steps: 0.0,
+            basis_size,
+            policy_versions: None,
+        }
+    }
+
     /// Fold one update's episodes into the running totals.
     pub fn after(previous: Option<&UpdateStats>, batch: &[Episode], basis_size: usize) -> Self {
         let n = batch.len().max(1) as f64;
@@ -53,6 +89,7 @@ impl UpdateStats {
             mean_return: batch.iter().map(Episode::total_return).sum::<f64>() / n,
             mean_steps: steps as f64 / n,
             basis_size,
+            policy_versions: PolicyVersions::of(batch),
         }
     }
 

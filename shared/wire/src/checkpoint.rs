@@ -344,6 +344,7 @@ mod tests {
             mean_return: -1.5,
             mean_steps: 32.0,
             basis_size: 12,
+            policy_versions: None,
         };
         let checkpoint = LearnerCheckpoint {
             preset: "pole-reinforce".to_owned(),

@@ -6,7 +6,7 @@
 //! for a network later.
 
 use gprl_rl::allotment::Ticket;
-use gprl_rl::driver::UpdateStats;
+use gprl_rl::driver::{PolicyVersions, UpdateStats};
 use gprl_rl::evaluation::Evaluation;
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -150,6 +150,11 @@ pub struct LearnerReport {
     pub eval_mean_return: f64,
     pub eval_mean_steps: f64,
     pub eval_terminated_fraction: f64,
+    /// 1 when the report's update says which policy versions its episodes had: the two
+    /// fields below, a [`PolicyVersions`].
+    pub versions_known: u8,
+    pub oldest_policy_version: u64,
+    pub newest_policy_version: u64,
 }
 
 impl LearnerReport {
@@ -162,6 +167,10 @@ impl LearnerReport {
             mean_return: self.mean_return,
             mean_steps: self.mean_steps,
             basis_size: self.basis_size as usize,
+            policy_versions: (self.versions_known != 0).then_some(PolicyVersions {
+                oldest: self.oldest_policy_version,
+                newest: self.newest_policy_version,
+            }),
         }
     }
 
