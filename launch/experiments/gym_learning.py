@@ -74,10 +74,10 @@ def read_rows(out):
     return list(csv.DictReader(complete))
 
 
-def runs(preset, seeds, budget, sets, jobs=2, stop=None):
+def runs(preset, seeds, budget, sets, jobs=2, stop=None, first=1):
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         return list(pool.map(lambda s: run(preset, s, budget, sets, stop),
-                             range(1, seeds + 1)))
+                             range(first, first + seeds)))
 
 
 def evaluations(rows, key="episodes"):
@@ -183,7 +183,7 @@ def mountaincar(args):
                 and float(row["eval_mean_steps"]) > limit)
 
     stop = over if args.screen else None
-    results = runs(preset, args.seeds, budget, args.set, args.jobs, stop)
+    results = runs(preset, args.seeds, budget, args.set, args.jobs, stop, args.first_seed)
     # (episodes, greedy steps) of every evaluation from 50 to 500 (a capped episode counts
     # its 200 steps).
     per_seed = [[(int(r["episodes"]), float(r["eval_mean_steps"])) for r in rows
@@ -195,7 +195,8 @@ def mountaincar(args):
     worst = [max(s for _, s in e) for e in whole]
     overs = sum(s > limit for e in whole for _, s in e)
     final = [e[-1][1] for e in whole]
-    failures = ", ".join(f"{seed}: {c}" for seed, c in enumerate(first_over, 1) if c)
+    failures = ", ".join(f"{seed}: {c}" for seed, c in enumerate(first_over, args.first_seed)
+                         if c)
     print(f"| seeds ≤ {limit} at every evaluation, 50–500 | first evaluation > {limit} "
           "(seed: episode) | worst evaluation per seed: mean (max) | evaluations > "
           f"{limit} | greedy steps @500 (mean) | command |")
@@ -213,6 +214,8 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("env", choices=["cartpole", "acrobot", "pendulum", "mountaincar"])
     parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--first-seed", type=int, default=1,
+                        help="mountaincar: run seeds FIRST … FIRST + SEEDS − 1")
     parser.add_argument("--set", action="append", default=[], help="KEY=VALUE override")
     parser.add_argument("--baseline-seeds", type=int,
                         help="pendulum: seeds of REINFORCE E = 20 (default: --seeds)")
