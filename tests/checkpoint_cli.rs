@@ -193,6 +193,33 @@ fn resuming_a_stopped_run_learns_what_an_uninterrupted_run_learns() {
     );
 }
 
+#[test]
+fn a_checkpoint_larger_than_a_mebibyte_resumes() {
+    // A GP of some 550 basis vectors: its checkpoint (two m × m matrices) is over 2 MB,
+    // past the smallest decode limit.
+    let scratch = Scratch::new("ckpt-large");
+    let out = scratch.path("large");
+    let settings = [
+        "--episodes",
+        "20",
+        "--set",
+        "algorithm.budget=600",
+        "--set",
+        "algorithm.novelty_tol=0.0005",
+        "--set",
+        "evaluation.every=0",
+        "--set",
+        "evaluation.episodes=2",
+    ];
+    run_to_completion("mc-gp-q", &out, &settings);
+    let size = std::fs::metadata(out.join("checkpoint.bin"))
+        .expect("a checkpoint")
+        .len();
+    assert!(size > 1 << 21, "the checkpoint is only {size} bytes");
+    let output = resume(&out, &["--episodes", "21"]);
+    assert!(output.status.success(), "{}", stderr(&output));
+}
+
 /// The updates a tabular run's checkpoint records.
 fn checkpointed_updates(dir: &Path) -> u64 {
     let state: LearnerCheckpoint<TabularQ> =
