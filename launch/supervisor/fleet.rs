@@ -11,7 +11,7 @@ use anyhow::{bail, Context, Result};
 use gprl_rl::driver::UpdateStats;
 use gprl_rl::schedule::Schedule;
 use gprl_wire::checkpoint::{self, CheckpointCounters};
-use gprl_wire::messages::{LearnerReport, ReportHeader, WorkerReport};
+use gprl_wire::messages::{first_episode_of, LearnerReport, ReportHeader, WorkerReport};
 use gprl_wire::{run as wire_run, Receiver, RunId};
 
 use super::remote::{RemoteHosts, BRIDGE_GRACE};
@@ -26,17 +26,6 @@ pub const GRACE: Duration = Duration::from_millis(1500);
 /// repeats, and restarting it again would loop forever.
 const MAX_DEATHS: usize = 3;
 const FAULT_WINDOW: Duration = Duration::from_secs(10);
-/// A replacement simulator numbers its episodes from `starts << EPISODE_RANGE_BITS`, so
-/// no index of a worker is used twice (outside deterministic runs, where the schedule
-/// numbers them).
-const EPISODE_RANGE_BITS: u32 = 32;
-
-/// Which start of its worker slot a simulator numbering from `first_episode` belongs to
-/// (a joined host's worker learns it this way: the learner host gives out the ranges).
-#[cfg(feature = "bridge")]
-pub fn incarnation_of(first_episode: u64) -> u64 {
-    first_episode >> EPISODE_RANGE_BITS
-}
 
 /// What a child process is to the run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -169,7 +158,7 @@ impl<'a> Fleet<'a> {
         let starts = &mut self.starts[worker as usize];
         let first_episode = match self.schedule {
             Some(schedule) => schedule.first_index(worker, from_update),
-            None => *starts << EPISODE_RANGE_BITS,
+            None => first_episode_of(*starts),
         };
         let incarnation = *starts;
         *starts += 1;

@@ -19,9 +19,10 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use gprl_bridge::joining::{Membership, RunEnd};
 use gprl_bridge::BridgeError;
+use gprl_wire::messages::incarnation_of;
 use gprl_wire::{run as wire_run, RunId, RunServices, ServiceNames};
 
-use super::fleet::{incarnation_of, Role, GRACE};
+use super::fleet::{Role, GRACE};
 use super::run::{limits_of, RUN_ID_FILE};
 use super::{Children, ServiceArgs};
 use crate::commands::bridge::{credentials, endpoint};

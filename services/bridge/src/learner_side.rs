@@ -9,7 +9,7 @@ use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use gprl_wire::messages::{EpisodeHeader, ReportHeader, WorkerReport};
+use gprl_wire::messages::{first_episode_of, EpisodeHeader, ReportHeader, WorkerReport};
 use gprl_wire::{run as wire_run, Channel, RunId, RunNode, ServiceNames};
 use zenoh::handlers::FifoChannel;
 use zenoh::sample::SampleKind;
@@ -52,7 +52,7 @@ pub struct LearnerBridge {
 struct Slot {
     /// The host running it now.
     host: Option<u32>,
-    /// How often it was given out (its episode numbers start at `joins << 32`).
+    /// How often it was given out (its episode numbers start at `first_episode_of(joins)`).
     joins: u64,
     /// What earlier hosts' workers of this slot counted.
     banked: WorkerCounts,
@@ -382,7 +382,7 @@ impl LearnerBridge {
         for worker in &chosen {
             let slot = slots.entry(*worker).or_default();
             slot.host = Some(host);
-            first_episodes.push(slot.joins << 32);
+            first_episodes.push(first_episode_of(slot.joins));
             slot.joins += 1;
         }
         hosts.insert(

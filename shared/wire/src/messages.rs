@@ -18,6 +18,25 @@ use crate::ports::{Header, Refusal};
 /// (`epoch`, `incarnation`, `slot`: [`gprl_rl::allotment::Ticket`]).
 pub const EPISODE_FORMAT: u32 = 3;
 
+/// The low bits of an episode's `index` count within one start of a worker slot: the
+/// `k`-th start of a slot (a replaced simulator, or the `k`-th host given a joined-host
+/// slot) numbers its episodes from `k << EPISODE_RANGE_BITS`, so no index of a worker is
+/// used twice (outside deterministic runs, where the schedule numbers them). The launcher
+/// and the learner host's bridge, which give the ranges out, and a joined host, which
+/// reads its start back from its range, name it here so that they cannot disagree.
+pub const EPISODE_RANGE_BITS: u32 = 32;
+
+/// Where the episode indices of a worker slot's `start`-th start (from 0) begin.
+pub fn first_episode_of(start: u64) -> u64 {
+    start << EPISODE_RANGE_BITS
+}
+
+/// Which start of its worker slot (its incarnation) numbers its episodes from
+/// `first_episode`.
+pub fn incarnation_of(first_episode: u64) -> u64 {
+    first_episode >> EPISODE_RANGE_BITS
+}
+
 /// What travels in front of an episode's values.
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("gprl::EpisodeHeader")]
@@ -254,5 +273,21 @@ impl Header for SimHeader {
 impl Header for ReportHeader {
     fn run_id(&self) -> u64 {
         self.run_id
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_index_of_a_start_reads_back_as_that_start() {
+        for start in [0, 1, 2, 1000] {
+            let first = first_episode_of(start);
+            let last = first + (1 << EPISODE_RANGE_BITS) - 1;
+            assert_eq!(incarnation_of(first), start);
+            assert_eq!(incarnation_of(last), start);
+            assert_eq!(incarnation_of(last + 1), start + 1);
+        }
     }
 }
