@@ -145,17 +145,23 @@ fn run_across_hosts_after(
         "every host has a domain of its own"
     );
     for run in runs {
-        assert_eq!(
-            leftover_files(run),
-            Vec::<PathBuf>::new(),
-            "files of {run} left"
-        );
-        assert_eq!(
-            processes_of_run(&run.to_string()),
-            Vec::<libc::pid_t>::new()
-        );
+        assert_left_nothing(run);
     }
     summary(&out)
+}
+
+/// Domain `run` has no file and no process left.
+fn assert_left_nothing(run: RunId) {
+    assert_eq!(
+        leftover_files(run),
+        Vec::<PathBuf>::new(),
+        "files of {run} left"
+    );
+    assert_eq!(
+        processes_of_run(&run.to_string()),
+        Vec::<libc::pid_t>::new(),
+        "processes of {run} left"
+    );
 }
 
 /// Every joined host's episodes arrived, once: published = forwarded = received; and the
@@ -341,15 +347,20 @@ fn kill_host(launcher: &mut Child, run: RunId) {
     let _ = launcher.wait();
 }
 
+/// The hosts of the learner host's `bridge.json` (none while it is not written).
+fn bridge_hosts(out: &Path) -> Vec<Value> {
+    std::fs::read_to_string(out.join("bridge.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+        .and_then(|v| v["hosts"].as_array().cloned())
+        .unwrap_or_default()
+}
+
 /// Wait until the learner host's `bridge.json` says `check` of its hosts.
 fn wait_for_hosts(out: &Path, limit: Duration, what: &str, check: impl Fn(&[Value]) -> bool) {
     let deadline = Instant::now() + limit;
     loop {
-        let hosts = std::fs::read_to_string(out.join("bridge.json"))
-            .ok()
-            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
-            .and_then(|v| v["hosts"].as_array().cloned())
-            .unwrap_or_default();
+        let hosts = bridge_hosts(out);
         if check(&hosts) {
             return;
         }
@@ -364,43 +375,92 @@ fn wait_for_hosts(out: &Path, limit: Duration, what: &str, check: impl Fn(&[Valu
 const LONG_CAR: &str = "[run]\nenv = \"mountain-car\"\nalgorithm = \"tabular-q\"\nseed = 5\n\
                         [evaluation]\nepisodes = 2\n";
 
+/// A learner host listening on loopback with one worker slot for joined hosts, running
+/// [`LONG_CAR`] with `learner_args`, in its own scratch directory `name`.
+struct ListeningHost {
+    // Dropped first: its processes are stopped before the scratch directory goes.
+    learner: Launch,
+    run: RunId,
+    endpoint: String,
+    /// The learner host's `--out`.
+    out: PathBuf,
+    scratch: Scratch,
+}
+
+impl ListeningHost {
+    fn start(name: &str, learner_args: &[&str]) -> Self {
+        let scratch = Scratch::new(name);
+        let preset = scratch.preset("car", LONG_CAR);
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let out = scratch.path("learner");
+        let args = [
+            &["--listen", endpoint.as_str(), "--remote-workers", "1"][..],
+            learner_args,
+        ]
+        .concat();
+        let learner = Launch::start(&preset, &out, &args);
+        let run = learner.run_id(Duration::from_secs(30));
+        Self {
+            learner,
+            run,
+            endpoint,
+            out,
+            scratch,
+        }
+    }
+
+    /// A host of one worker joins as `name`; returned with its domain once its episodes
+    /// cross.
+    fn join_and_cross(&self, name: &str) -> (Joined, RunId) {
+        let host = Joined::start(
+            &self.endpoint,
+            &self.scratch.path(name),
+            &["--workers", "1"],
+        );
+        self.wait_until_received(Duration::from_secs(60), 0);
+        let run = host.local_run().expect("the host's domain");
+        (host, run)
+    }
+
+    /// Wait until the learner host counts more than `received` episodes of its first
+    /// joined host.
+    fn wait_until_received(&self, limit: Duration, received: u64) {
+        wait_for_hosts(
+            &self.out,
+            limit,
+            &format!("more than {received} episodes of host 1 received"),
+            |hosts| {
+                hosts
+                    .first()
+                    .is_some_and(|h| count(h, "received") > received)
+            },
+        );
+    }
+}
+
 #[test]
 fn a_killed_rollout_host_is_counted_and_a_new_one_takes_its_place() {
-    let scratch = Scratch::new("bridge-host-killed");
-    let preset = scratch.preset("car", LONG_CAR);
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let out = scratch.path("learner");
-    let learner = Launch::start(
-        &preset,
-        &out,
-        // No local worker: the run waits while its one worker slot has no host.
-        &[
-            "--listen",
-            &endpoint,
-            "--remote-workers",
-            "1",
-            "--episodes",
-            "300",
-        ],
-    );
-    learner.run_id(Duration::from_secs(30));
-    let mut first = Joined::start(&endpoint, &scratch.path("first"), &["--workers", "1"]);
-    wait_for_hosts(
-        &out,
-        Duration::from_secs(60),
-        "host 1 forwarding",
-        |hosts| hosts.first().is_some_and(|h| count(h, "received") > 0),
-    );
-    let first_run = first.local_run().expect("the first host's domain");
+    // No local worker: the run waits while its one worker slot has no host.
+    let listening = ListeningHost::start("bridge-host-killed", &["--episodes", "300"]);
+    let (mut first, first_run) = listening.join_and_cross("first");
     kill_host(&mut first.child, first_run);
-    wait_for_hosts(&out, Duration::from_secs(15), "host 1 gone", |hosts| {
-        hosts
-            .first()
-            .is_some_and(|h| h["alive"] == Value::Bool(false))
-    });
+    wait_for_hosts(
+        &listening.out,
+        Duration::from_secs(15),
+        "host 1 gone",
+        |hosts| {
+            hosts
+                .first()
+                .is_some_and(|h| h["alive"] == Value::Bool(false))
+        },
+    );
     // What the killed host left cannot be removed by itself; its domain is its own.
     assert!(gprl_wire::run::clean_dead_run(first_run).expect("clean the dead host"));
-    let second = Joined::start(&endpoint, &scratch.path("second"), &["--workers", "1"]);
+    let second = Joined::start(
+        &listening.endpoint,
+        &listening.scratch.path("second"),
+        &["--workers", "1"],
+    );
     let second_run = {
         let deadline = Instant::now() + Duration::from_secs(30);
         loop {
@@ -416,13 +476,13 @@ fn a_killed_rollout_host_is_counted_and_a_new_one_takes_its_place() {
         status.success(),
         "the second host failed: {status}\n{host_stderr}"
     );
-    let (status, stderr) = learner.finish(Duration::from_secs(60));
+    let (status, stderr) = listening.learner.finish(Duration::from_secs(60));
     assert!(
         status.success(),
         "the learner host failed: {status}\n{stderr}"
     );
     assert_eq!(leftover_files(second_run), Vec::<PathBuf>::new());
-    let summary = summary(&out);
+    let summary = summary(&listening.out);
     let hosts = summary["hosts"].as_array().expect("hosts");
     assert_eq!(hosts.len(), 2, "{summary}");
     let (killed, replacement) = (&hosts[0], &hosts[1]);
@@ -447,32 +507,9 @@ fn a_killed_rollout_host_is_counted_and_a_new_one_takes_its_place() {
 
 #[test]
 fn rollout_hosts_stop_and_clean_up_when_the_learner_host_is_killed() {
-    let scratch = Scratch::new("bridge-learner-killed");
-    let preset = scratch.preset("car", LONG_CAR);
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let out = scratch.path("learner");
-    let mut learner = Launch::start(
-        &preset,
-        &out,
-        &[
-            "--listen",
-            &endpoint,
-            "--remote-workers",
-            "1",
-            "--episodes",
-            "100000",
-        ],
-    );
-    let learner_run = learner.run_id(Duration::from_secs(30));
-    let host = Joined::start(&endpoint, &scratch.path("host"), &["--workers", "1"]);
-    wait_for_hosts(
-        &out,
-        Duration::from_secs(60),
-        "host 1 forwarding",
-        |hosts| hosts.first().is_some_and(|h| count(h, "received") > 0),
-    );
-    let host_run = host.local_run().expect("the host's domain");
-    kill_host(&mut learner.child, learner_run);
+    let mut listening = ListeningHost::start("bridge-learner-killed", &["--episodes", "100000"]);
+    let (host, host_run) = listening.join_and_cross("host");
+    kill_host(&mut listening.learner.child, listening.run);
     let killed = Instant::now();
     // The learner host's TCP connection closes with it: noticed at once, not after the
     // session lease.
@@ -480,16 +517,8 @@ fn rollout_hosts_stop_and_clean_up_when_the_learner_host_is_killed() {
     assert_eq!(status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("the learner host is gone"), "{stderr}");
     assert!(killed.elapsed() < Duration::from_secs(10));
-    assert_eq!(
-        leftover_files(host_run),
-        Vec::<PathBuf>::new(),
-        "the host's files"
-    );
-    assert_eq!(
-        processes_of_run(&host_run.to_string()),
-        Vec::<libc::pid_t>::new()
-    );
-    assert!(gprl_wire::run::clean_dead_run(learner_run).expect("clean the dead learner host"));
+    assert_left_nothing(host_run);
+    assert!(gprl_wire::run::clean_dead_run(listening.run).expect("clean the dead learner host"));
 }
 
 /// The pid of the bridge of domain `run` (`gprl bridge learner|rollout`, by `side`).
@@ -503,105 +532,51 @@ fn bridge_pid(run: RunId, side: &str) -> Option<libc::pid_t> {
 
 /// The learner host's count of episodes received from its first joined host.
 fn received_from_first_host(out: &Path) -> u64 {
-    std::fs::read_to_string(out.join("bridge.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<Value>(&t).ok())
-        .and_then(|v| v["hosts"][0]["received"].as_u64())
-        .unwrap_or(0)
+    bridge_hosts(out)
+        .first()
+        .map_or(0, |h| count(h, "received"))
 }
 
 #[test]
 fn a_bridge_stopped_for_five_seconds_resumes_and_loses_nothing() {
-    let scratch = Scratch::new("bridge-sigstop");
-    let preset = scratch.preset("car", LONG_CAR);
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let out = scratch.path("learner");
     // No local worker: every episode crosses, and nothing is learned while a bridge stands.
-    let learner = Launch::start(
-        &preset,
-        &out,
-        &[
-            "--listen",
-            &endpoint,
-            "--remote-workers",
-            "1",
-            "--episodes",
-            "600",
-        ],
-    );
-    let learner_run = learner.run_id(Duration::from_secs(30));
-    let host = Joined::start(&endpoint, &scratch.path("host"), &["--workers", "1"]);
-    wait_for_hosts(
-        &out,
-        Duration::from_secs(60),
-        "host 1 forwarding",
-        |hosts| hosts.first().is_some_and(|h| count(h, "received") > 0),
-    );
-    let host_run = host.local_run().expect("the host's domain");
+    let listening = ListeningHost::start("bridge-sigstop", &["--episodes", "600"]);
+    let (host, host_run) = listening.join_and_cross("host");
     // First the rollout host's bridge, then the learner host's (the zenoh router).
-    for (side, run) in [("rollout", host_run), ("learner", learner_run)] {
+    for (side, run) in [("rollout", host_run), ("learner", listening.run)] {
         let pid = bridge_pid(run, side).unwrap_or_else(|| panic!("no {side} bridge"));
         // SAFETY: kill has no memory-safety preconditions; this test's process.
         unsafe { libc::kill(pid, libc::SIGSTOP) };
         std::thread::sleep(Duration::from_secs(5));
-        let stood = received_from_first_host(&out);
+        let stood = received_from_first_host(&listening.out);
         // SAFETY: as above.
         unsafe { libc::kill(pid, libc::SIGCONT) };
-        wait_for_hosts(
-            &out,
-            Duration::from_secs(30),
-            &format!("episodes crossing again after the {side} bridge's pause"),
-            |hosts| hosts.first().is_some_and(|h| count(h, "received") > stood),
-        );
+        // Episodes cross again after the pause.
+        listening.wait_until_received(Duration::from_secs(30), stood);
     }
     let (status, host_stderr) = host.finish(Duration::from_secs(300));
     assert!(status.success(), "the host failed: {status}\n{host_stderr}");
-    let (status, stderr) = learner.finish(Duration::from_secs(60));
+    let (status, stderr) = listening.learner.finish(Duration::from_secs(60));
     assert!(
         status.success(),
         "the learner host failed: {status}\n{stderr}"
     );
-    let summary = summary(&out);
+    let summary = summary(&listening.out);
     // The pauses were waited out: the host was never taken for gone and never rejoined.
     assert_every_episode_crossed(&summary, &[&[0]], false);
     assert_eq!(leftover_files(host_run), Vec::<PathBuf>::new());
-    assert_eq!(leftover_files(learner_run), Vec::<PathBuf>::new());
+    assert_eq!(leftover_files(listening.run), Vec::<PathBuf>::new());
 }
 
 /// Start a long run with one local worker and one joined host; once episodes cross, kill
 /// the process `victim` picks (given the learner host's run): the learner host stops with
 /// a reason naming it (exit 1), and the joined host stops and cleans up.
 fn a_death_stops_the_run(name: &str, extra: &[&str], victim: impl FnOnce(RunId) -> libc::pid_t) {
-    let scratch = Scratch::new(name);
-    let preset = scratch.preset("car", LONG_CAR);
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let out = scratch.path("learner");
-    let args = [
-        &[
-            "--listen",
-            endpoint.as_str(),
-            "--workers",
-            "1",
-            "--remote-workers",
-            "1",
-            "--episodes",
-            "100000",
-        ][..],
-        extra,
-    ]
-    .concat();
-    let learner = Launch::start(&preset, &out, &args);
-    let learner_run = learner.run_id(Duration::from_secs(30));
-    let host = Joined::start(&endpoint, &scratch.path("host"), &["--workers", "1"]);
-    wait_for_hosts(
-        &out,
-        Duration::from_secs(60),
-        "host 1 forwarding",
-        |hosts| hosts.first().is_some_and(|h| count(h, "received") > 0),
-    );
-    let host_run = host.local_run().expect("the host's domain");
-    kill(victim(learner_run));
-    let (status, stderr) = learner.finish(Duration::from_secs(30));
+    let args = [&["--workers", "1", "--episodes", "100000"][..], extra].concat();
+    let listening = ListeningHost::start(name, &args);
+    let (host, host_run) = listening.join_and_cross("host");
+    kill(victim(listening.run));
+    let (status, stderr) = listening.learner.finish(Duration::from_secs(30));
     assert_eq!(status.code(), Some(1), "{stderr}");
     assert!(
         stderr.contains("died") && stderr.contains("in a run with joined hosts"),
@@ -614,13 +589,8 @@ fn a_death_stops_the_run(name: &str, extra: &[&str], victim: impl FnOnce(RunId) 
         host_stderr.contains("the run ended") || host_stderr.contains("the learner host is gone"),
         "{host_stderr}"
     );
-    for run in [learner_run, host_run] {
-        assert_eq!(leftover_files(run), Vec::<PathBuf>::new(), "files of {run}");
-        assert_eq!(
-            processes_of_run(&run.to_string()),
-            Vec::<libc::pid_t>::new()
-        );
-    }
+    assert_left_nothing(listening.run);
+    assert_left_nothing(host_run);
 }
 
 #[test]

@@ -80,6 +80,7 @@ pub fn run(args: BridgeArgs) -> Result<()> {
                 deterministic: config.run.deterministic,
                 episode_values: limits.episode_values(),
                 out: args.out,
+                spin: args.service.spin(),
             };
             bridge.run(&node)?;
             Ok(())
@@ -96,6 +97,7 @@ pub fn run(args: BridgeArgs) -> Result<()> {
                 connect: endpoint(&args.connect)?,
                 credentials: credentials(args.auth.as_deref(), false)?,
                 snapshot_bytes: limits.snapshot_sample_bytes(),
+                spin: args.service.spin(),
             };
             bridge.run(&node)?;
             Ok(())

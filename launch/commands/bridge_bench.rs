@@ -18,6 +18,7 @@
 
 use std::cell::Cell;
 use std::path::{Path, PathBuf};
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
@@ -25,9 +26,12 @@ use gprl_bridge::bare::BarePair;
 use gprl_bridge::codec::encode_episode;
 use gprl_bridge::joining::Membership;
 use gprl_bridge::network::Endpoint;
+use gprl_bridge::status::BridgeStatus;
 use gprl_wire::layout::EpisodeLayout;
 use gprl_wire::messages::{EpisodeHeader, SnapshotHeader, EPISODE_FORMAT};
-use gprl_wire::{run as wire_run, Channel, Limits, RunId, RunNode, RunServices, ServiceNames};
+use gprl_wire::{
+    run as wire_run, Channel, Limits, Receiver, RunId, RunNode, RunServices, Sender, ServiceNames,
+};
 
 use super::bench::BridgeBenchArgs;
 use crate::config::{self, Overrides};
@@ -37,6 +41,8 @@ use crate::supervisor::run::limits_of;
 use crate::supervisor::{cpu, Children, ServiceArgs};
 
 const PRESET: &str = "mc-tabular-q";
+/// How long the bench waits for one episode before it calls it lost.
+const PATIENCE: Duration = Duration::from_secs(30);
 const STATE_DIM: usize = 2;
 const ACTION_DIM: usize = 1;
 
@@ -89,25 +95,99 @@ pub fn run(args: &BridgeBenchArgs) -> Result<()> {
 }
 
 /// The rounds, each across the bridge and then over the bare pair.
+///
+/// The bench's ends in the two domains are made once for all rounds, as a run's
+/// processes are: a publisher that goes takes with it (its shared memory) the samples it
+/// sent that nobody read yet, so a worker made afresh each round lost the last of them
+/// now and then, and the next round waited for them in vain.
 fn measure_rounds(
     args: &BridgeBenchArgs,
     hosts: &Hosts,
     values: &[f64],
     network_bytes: usize,
 ) -> Result<Vec<(Figures, Figures)>> {
+    let header = hosts.header_of(args.steps);
+    let (requests, asked) = mpsc::channel::<u64>();
+    let (done, sent) = mpsc::channel::<Result<()>>();
+    let rollout_run = hosts.rollout_run;
+    let episodes = args.episodes;
+    let burst = values.to_vec();
+    // Not joined: a worker stuck on a full buffer (a bridge that stands) must not keep
+    // the bench from saying why it stopped; it ends with the process.
+    std::thread::spawn(move || {
+        let values = burst;
+        {
+            // A worker of the rollout host: a node and a sender of its own, for the
+            // whole bench; each request sends `episodes` numbered from the one asked.
+            let worker = (|| -> Result<_> {
+                let node = wire_run::node(rollout_run, "bench-worker")?;
+                let channel = Channel::open(&node, ServiceNames::new(rollout_run).episodes()?)?;
+                let sender = channel.sender(values.len())?;
+                Ok((node, channel, sender))
+            })();
+            for first in asked {
+                let result = match &worker {
+                    Ok((_, _, sender)) => (0..episodes as u64)
+                        .try_for_each(|i| sender.send_copy(header(first + i), &values).map(drop))
+                        .context("the bench's worker"),
+                    Err(err) => Err(anyhow::anyhow!("the bench's worker: {err:#}")),
+                };
+                if done.send(result).is_err() {
+                    break;
+                }
+            }
+        }
+    });
+    let ends = Ends::open(hosts, values.len(), (requests, sent))?;
     let mut rounds = Vec::new();
     for round in 0..args.rounds {
-        let bridged = hosts.measure(values, args.steps, args.episodes, args.samples)?;
-        let bare = measure_bare(network_bytes, args.episodes, args.samples)?;
+        let bridged = hosts.measure(&ends, values, header, episodes, args.samples)?;
+        let bare = measure_bare(network_bytes, episodes, args.samples)?;
         eprintln!(
             "round {}: bridge {:.0} episodes/s, bare {:.0} messages/s",
             round + 1,
-            args.episodes as f64 / bridged.throughput.as_secs_f64(),
-            args.episodes as f64 / bare.throughput.as_secs_f64()
+            episodes as f64 / bridged.throughput.as_secs_f64(),
+            episodes as f64 / bare.throughput.as_secs_f64()
         );
         rounds.push((bridged, bare));
     }
+    // Dropping the request channel (with `ends`) ends the worker thread.
     Ok(rounds)
+}
+
+/// The bench's ends: where the learner would read, the rollout host's worker (its main
+/// thread's sender for the timed episodes, and the thread that sends the bursts).
+struct Ends {
+    _learner_channel: Channel<f64, EpisodeHeader>,
+    inbox: Receiver<f64, EpisodeHeader>,
+    _rollout_channel: Channel<f64, EpisodeHeader>,
+    outbox: Sender<f64, EpisodeHeader>,
+    /// Ask the worker thread for a burst (its first index); its answer.
+    burst: (mpsc::Sender<u64>, mpsc::Receiver<Result<()>>),
+}
+
+impl Ends {
+    fn open(
+        hosts: &Hosts,
+        values: usize,
+        burst: (mpsc::Sender<u64>, mpsc::Receiver<Result<()>>),
+    ) -> Result<Self> {
+        let learner_channel = Channel::open(
+            &hosts.learner_node,
+            ServiceNames::new(hosts.learner_run).episodes()?,
+        )?;
+        let rollout_channel = Channel::open(
+            &hosts.rollout_node,
+            ServiceNames::new(hosts.rollout_run).episodes()?,
+        )?;
+        Ok(Self {
+            inbox: learner_channel.receiver()?,
+            _learner_channel: learner_channel,
+            outbox: rollout_channel.sender(values)?,
+            _rollout_channel: rollout_channel,
+            burst,
+        })
+    }
 }
 
 /// One round's figures of one side.
@@ -143,6 +223,8 @@ struct Hosts {
     next_index: Cell<u64>,
     learner_bridge: Children<String>,
     rollout_bridge: Children<String>,
+    /// The learner host's bridge's `--out` (its `bridge.json`).
+    out: PathBuf,
     // Held for their lifetime: the domains' services.
     _learner_services: RunServices,
     _rollout_services: RunServices,
@@ -240,6 +322,7 @@ impl Hosts {
             next_index: Cell::new(0),
             learner_bridge,
             rollout_bridge,
+            out: dir.to_owned(),
             _learner_services: learner_services,
             _rollout_services: rollout_services,
             learner_node,
@@ -247,21 +330,10 @@ impl Hosts {
         })
     }
 
-    /// One round across the bridge: `episodes` as fast as they go, then `samples` one at
-    /// a time. The episode numbers go on from round to round (the learner host's bridge
-    /// passes every one; only the learner would refuse a repeat).
-    fn measure(
-        &self,
-        values: &[f64],
-        steps: usize,
-        episodes: usize,
-        samples: usize,
-    ) -> Result<Figures> {
-        let names = ServiceNames::new(self.learner_run);
-        let learner_episodes = Channel::open(&self.learner_node, names.episodes()?)?;
-        let inbox = learner_episodes.receiver()?;
+    /// The header of the bench worker's episode number `index` (of `steps` steps).
+    fn header_of(&self, steps: usize) -> impl Fn(u64) -> EpisodeHeader + Copy + Send {
         let (run_id, worker, first_episode) = (self.rollout_run.0, self.worker, self.first_episode);
-        let header = move |index: u64| EpisodeHeader {
+        move |index: u64| EpisodeHeader {
             format: EPISODE_FORMAT,
             run_id,
             worker,
@@ -271,54 +343,58 @@ impl Hosts {
             len: steps as u64,
             total_return: -(steps as f64),
             ..EpisodeHeader::default()
-        };
-        let receive = |limit: Duration| -> Result<u64> {
-            let deadline = Instant::now() + limit;
+        }
+    }
+
+    /// One round across the bridge: `episodes` as fast as they go, then `samples` one at
+    /// a time. The episode numbers go on from round to round (the learner host's bridge
+    /// passes every one; only the learner would refuse a repeat).
+    fn measure(
+        &self,
+        ends: &Ends,
+        values: &[f64],
+        header: impl Fn(u64) -> EpisodeHeader,
+        episodes: usize,
+        samples: usize,
+    ) -> Result<Figures> {
+        let receive = |what: &str| -> Result<u64> {
+            let deadline = Instant::now() + PATIENCE;
             loop {
-                if let Some(arrival) = inbox.receive()? {
+                if let Some(arrival) = ends.inbox.receive()? {
                     let sample = arrival.map_err(|r| anyhow::anyhow!("refused: {}", r.reason))?;
                     return Ok(sample.header().index);
                 }
                 if Instant::now() > deadline {
-                    bail!("no episode crossed the bridge within {limit:?}");
+                    // Never a silent loss: which one, and what the bridges counted.
+                    bail!(
+                        "{what} did not cross the bridge within {PATIENCE:?}; the learner \
+                         host's bridge counts {}",
+                        self.bridge_counts()
+                    );
                 }
-                inbox.wait(Duration::from_micros(50), Duration::from_millis(1))?;
+                ends.inbox
+                    .wait(Duration::from_micros(50), Duration::from_millis(1))?;
             }
         };
         // Warm up: one episode through, so that every connection stands.
-        let outbox_channel = Channel::open(
-            &self.rollout_node,
-            ServiceNames::new(self.rollout_run).episodes()?,
-        )?;
-        let outbox = outbox_channel.sender(values.len())?;
         let mut next = self.next_index.get();
-        outbox.send_copy(header(next), values)?;
+        ends.outbox.send_copy(header(next), values)?;
         next += 1;
-        receive(Duration::from_secs(30))?;
+        receive("the round's first episode")?;
 
         let cpu_before = self.learner_bridge_cpu_s();
         let start = Instant::now();
-        std::thread::scope(|scope| -> Result<()> {
-            let rollout_run = self.rollout_run;
-            let sender = scope.spawn(move || -> Result<()> {
-                // A worker of the rollout host: a node and a sender of its own.
-                let node = wire_run::node(rollout_run, "bench-worker")?;
-                let channel = Channel::open(&node, ServiceNames::new(rollout_run).episodes()?)?;
-                let worker = channel.sender(values.len())?;
-                for i in 0..episodes as u64 {
-                    worker.send_copy(header(next + i), values)?;
-                }
-                Ok(())
-            });
-            let received =
-                (0..episodes).try_for_each(|_| receive(Duration::from_secs(30)).map(drop));
-            let sent = sender
-                .join()
-                .map_err(|_| anyhow::anyhow!("the worker thread panicked"))?;
-            // The worker's failure explains a receiver that waited in vain.
-            sent.context("the bench's worker")?;
-            received
-        })?;
+        let (ask, answer) = &ends.burst;
+        ask.send(next)
+            .map_err(|_| anyhow::anyhow!("the bench's worker thread is gone"))?;
+        let received = (0..episodes).try_for_each(|i| {
+            receive(&format!("episode {} of {episodes} of the round", i + 1)).map(drop)
+        });
+        // The worker's failure explains a receiver that waited in vain.
+        answer
+            .recv()
+            .map_err(|_| anyhow::anyhow!("the bench's worker thread is gone"))??;
+        received?;
         let throughput = start.elapsed();
         let ingest_cpu = self.learner_bridge_cpu_s() - cpu_before;
         next += episodes as u64;
@@ -326,8 +402,8 @@ impl Hosts {
         let mut one_way = Vec::with_capacity(samples);
         for i in 0..samples as u64 {
             let sent = Instant::now();
-            outbox.send_copy(header(next + i), values)?;
-            let index = receive(Duration::from_secs(30))?;
+            ends.outbox.send_copy(header(next + i), values)?;
+            let index = receive(&format!("timed episode {} of {samples}", i + 1))?;
             if index != self.first_episode + next + i {
                 bail!("episode {index} arrived, {} expected", next + i);
             }
@@ -340,6 +416,22 @@ impl Hosts {
             one_way,
             round_trip: Vec::new(),
         })
+    }
+
+    /// What the learner host's `bridge.json` says of the bench's host, as written last.
+    fn bridge_counts(&self) -> String {
+        BridgeStatus::load(&self.out)
+            .ok()
+            .and_then(|status| status.hosts.into_iter().next())
+            .map_or_else(
+                || "nothing yet".to_owned(),
+                |host| {
+                    format!(
+                        "forwarded {}, received {}, refused {}",
+                        host.forwarded, host.received, host.refused
+                    )
+                },
+            )
     }
 
     /// The CPU seconds the learner host's bridge has used so far.

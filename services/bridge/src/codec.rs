@@ -59,8 +59,12 @@ pub fn encode_episode(header: &EpisodeHeader, values: &[f64]) -> Vec<u8> {
     put_u64(&mut out, incarnation);
     put_u32(&mut out, slot);
     put_u64(&mut out, values.len() as u64);
-    for value in values {
-        put_u64(&mut out, value.to_bits());
+    // One resize and fixed-size writes, which the compiler turns into a copy: the values
+    // are most of the message, and this runs for every episode a rollout host sends.
+    let start = out.len();
+    out.resize(start + 8 * values.len(), 0);
+    for (bytes, value) in out[start..].chunks_exact_mut(8).zip(values) {
+        bytes.copy_from_slice(&value.to_bits().to_le_bytes());
     }
     out
 }
@@ -68,6 +72,16 @@ pub fn encode_episode(header: &EpisodeHeader, values: &[f64]) -> Vec<u8> {
 /// The episode in `bytes`, refused unless every byte is accounted for. The values are
 /// not checked here: the learner checks every episode it reads (`codec::read_episode`).
 pub fn decode_episode(bytes: &[u8]) -> Result<(EpisodeHeader, Vec<f64>), BridgeError> {
+    let header = decode_episode_header(bytes)?;
+    let mut values = vec![0.0; episode_values(bytes)];
+    copy_episode_values(bytes, &mut values);
+    Ok((header, values))
+}
+
+/// The header of the episode in `bytes`, refused unless every byte is accounted for;
+/// its values stay where they are until [`copy_episode_values`] writes them where they
+/// go (the learner host's bridge: straight into a loaned shared-memory sample).
+pub fn decode_episode_header(bytes: &[u8]) -> Result<EpisodeHeader, BridgeError> {
     let mut reader = Reader::new(bytes, "episode");
     reader.expect_tag(EPISODE_TAG)?;
     let header = EpisodeHeader {
@@ -91,10 +105,24 @@ pub fn decode_episode(bytes: &[u8]) -> Result<(EpisodeHeader, Vec<f64>), BridgeE
     if count.checked_mul(8) != Some(left) {
         return Err(reader.malformed(format!("{count} values announced, {left} bytes follow")));
     }
-    let values = (0..count)
-        .map(|_| reader.u64().map(f64::from_bits))
-        .collect::<Result<_, _>>()?;
-    Ok((header, values))
+    debug_assert_eq!(bytes.len() - reader.remaining(), EPISODE_HEADER_BYTES);
+    Ok(header)
+}
+
+/// How many values the episode in `bytes` has ([`decode_episode_header`] accepted it).
+pub fn episode_values(bytes: &[u8]) -> usize {
+    bytes.len().saturating_sub(EPISODE_HEADER_BYTES) / 8
+}
+
+/// Write the values of the episode in `bytes` ([`decode_episode_header`] accepted it)
+/// into `out`, which has room for [`episode_values`] of them.
+pub fn copy_episode_values(bytes: &[u8], out: &mut [f64]) {
+    let values = bytes.get(EPISODE_HEADER_BYTES..).unwrap_or_default();
+    for (value, bytes) in out.iter_mut().zip(values.chunks_exact(8)) {
+        let mut bits = [0; 8];
+        bits.copy_from_slice(bytes);
+        *value = f64::from_bits(u64::from_le_bytes(bits));
+    }
 }
 
 /// A snapshot's header and its sample's bytes (the encoding, then the allotment), as one

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use gprl_wire::messages::{first_episode_of, EpisodeHeader, ReportHeader, WorkerReport};
 use gprl_wire::{run as wire_run, Channel, RunId, RunNode, ServiceNames};
 use zenoh::handlers::FifoChannel;
-use zenoh::sample::SampleKind;
+use zenoh::sample::{Sample, SampleKind};
 use zenoh::Wait;
 
 use crate::codec::{self, Control, HostReport, JoinReply, JoinRequest, Welcome, WorkerCounts};
@@ -27,6 +27,10 @@ pub const CLOSING_WAIT: Duration = Duration::from_secs(10);
 const SAVE_EVERY: Duration = Duration::from_millis(200);
 /// How long the loop waits for an episode when nothing happened.
 const IDLE: Duration = Duration::from_millis(1);
+/// Episodes handed to the learner between two wake-ups of it: one wake-up (a system call
+/// on each side) for a burst, yet the learner is awake long before its buffer (at least
+/// 16 episodes, `Limits::episode_sizing`) is full and makes this bridge wait.
+const WAKE_EVERY: usize = 8;
 
 /// What the learner host's bridge is given.
 pub struct LearnerBridge {
@@ -45,6 +49,9 @@ pub struct LearnerBridge {
     pub episode_values: usize,
     /// Where `bridge.json` goes.
     pub out: PathBuf,
+    /// How long an idle loop polls for the next episode before it sleeps (as every
+    /// service does, `--spin-us`): a burst then costs no sleep and wake-up apiece.
+    pub spin: Duration,
 }
 
 /// One worker slot for joined hosts.
@@ -113,7 +120,9 @@ impl LearnerBridge {
             .map(|&w| (w, Slot::default()))
             .collect();
         let mut hosts: BTreeMap<u32, Host> = BTreeMap::new();
-        let mut pending: VecDeque<(u32, EpisodeHeader, Vec<f64>)> = VecDeque::new();
+        // Checked episodes not yet handed over, as they came (their values are copied
+        // from the zenoh sample into the loaned iceoryx2 one as they go).
+        let mut pending: VecDeque<(u32, EpisodeHeader, Sample)> = VecDeque::new();
         let mut latest_snapshot: Option<Vec<u8>> = None;
         let mut closing_since: Option<Instant> = None;
         let mut last_stop_sent: Option<Instant> = None;
@@ -123,7 +132,9 @@ impl LearnerBridge {
         let mut woken_by = None;
         let report_header = ReportHeader { run_id: self.run.0 };
 
+        let mut turn = 0u64;
         loop {
+            turn += 1;
             let mut busy = false;
 
             // Rollout hosts asking to join.
@@ -182,22 +193,25 @@ impl LearnerBridge {
                 .chain(network::take(&episodes_in, room)?);
             for sample in arrived {
                 busy = true;
-                let key = sample.key_expr().as_str().to_owned();
-                let Some(host_id) = keys::host_of(&key) else {
-                    eprintln!("bridge: an episode on an unknown key {key}: dropped and counted");
+                let Some(host_id) = keys::host_of(sample.key_expr().as_str()) else {
+                    eprintln!(
+                        "bridge: an episode on an unknown key {}: dropped and counted",
+                        sample.key_expr()
+                    );
                     continue;
                 };
                 let host = hosts
                     .entry(host_id)
                     .or_insert_with(|| Host::unknown(host_id));
-                match codec::decode_episode(&sample.payload().to_bytes()) {
-                    Ok((header, values))
+                let checked = codec::decode_episode_header(&sample.payload().to_bytes());
+                match checked {
+                    Ok(header)
                         if header.run_id == self.run.0
                             && host.status.workers.contains(&header.worker) =>
                     {
-                        pending.push_back((host_id, header, values));
+                        pending.push_back((host_id, header, sample));
                     }
-                    Ok((header, _)) => {
+                    Ok(header) => {
                         host.status.refused += 1;
                         eprintln!(
                             "bridge: refused an episode of host {host_id}: run {:016x} worker {} \
@@ -212,10 +226,20 @@ impl LearnerBridge {
                 }
                 changed = true;
             }
-            while let Some((host_id, header, values)) = pending.front() {
+            let mut unannounced = 0;
+            while let Some((host_id, header, sample)) = pending.front() {
+                let bytes = sample.payload().to_bytes();
+                let reached = episodes_to_learner.send_slice_unannounced(
+                    codec::episode_values(&bytes),
+                    *header,
+                    |values| {
+                        codec::copy_episode_values(&bytes, values);
+                        Ok::<_, BridgeError>(())
+                    },
+                )?;
                 // No receiver yet (the learner is starting or being replaced): try again
                 // later, as a worker does; the episode is never sent into the void.
-                if episodes_to_learner.send_copy(*header, values)? == 0 {
+                if reached == 0 {
                     break;
                 }
                 if let Some(host) = hosts.get_mut(host_id) {
@@ -224,6 +248,14 @@ impl LearnerBridge {
                 pending.pop_front();
                 busy = true;
                 changed = true;
+                unannounced += 1;
+                if unannounced == WAKE_EVERY {
+                    episodes_to_learner.wake_receivers()?;
+                    unannounced = 0;
+                }
+            }
+            if unannounced > 0 {
+                episodes_to_learner.wake_receivers()?;
             }
 
             // Host reports: their workers' counts go to the launcher as worker reports.
@@ -299,7 +331,8 @@ impl LearnerBridge {
             }
 
             // Stopping: tell the hosts, wait for their closing reports (or the deadline).
-            if closing_since.is_none() && wire_run::stop_requested(node) {
+            // Looked at every 64th turn: the check is a zero sleep, ~60 µs of timer slack.
+            if closing_since.is_none() && wire_run::stop_requested_every(node, turn) {
                 closing_since = Some(Instant::now());
             }
             if let Some(since) = closing_since {
@@ -333,9 +366,7 @@ impl LearnerBridge {
             if !busy {
                 // Idle: wait for the next episode (the latency of every episode), or for
                 // IDLE (then the other inputs are looked at again).
-                woken_by = episodes_in
-                    .recv_timeout(IDLE)
-                    .map_err(|e| BridgeError::network("receive", e))?;
+                woken_by = network::wait(&episodes_in, self.spin, IDLE)?;
             }
         }
     }

@@ -38,6 +38,13 @@ pub const BLOCK_BEFORE_CLOSE: Duration = Duration::from_secs(60);
 /// must survive a pause of 5 s (`tests/bridge.rs`). zenoh's own default.
 pub const LEASE: Duration = Duration::from_secs(10);
 
+/// Bytes of receive buffers a link keeps for reuse: 64 batches of zenoh's largest size
+/// (64 KiB). A received message lies in its batch's buffer until the last sample of the
+/// batch is dropped; with zenoh's default (one batch) every batch that arrives while a
+/// queued sample holds the previous one is a fresh zeroed allocation, which was the
+/// learner host's bridge's largest cost while its episode queue was full.
+pub const RX_BUFFERS: usize = 64 * 65_535;
+
 /// A TCP endpoint, `tcp/HOST:PORT`.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Endpoint(String);
@@ -106,6 +113,7 @@ pub fn open(side: &Side, credentials: Option<&Credentials>) -> Result<Session, B
         BLOCK_BEFORE_CLOSE.as_micros().to_string(),
     )?;
     set("transport/link/tx/lease", LEASE.as_millis().to_string())?;
+    set("transport/link/rx/buffer_size", RX_BUFFERS.to_string())?;
     if let Some(credentials) = credentials {
         set(
             "transport/auth/usrpwd/user",
@@ -168,6 +176,26 @@ pub fn take(subscriber: &Inbox, limit: usize) -> Result<Vec<Sample>, BridgeError
         }
     }
     Ok(samples)
+}
+
+/// The next sample on `subscriber`: polled for up to `spin` (yielding the core: the
+/// sender may be waiting for it), then waited for until `block` has passed.
+pub fn wait(
+    subscriber: &Inbox,
+    spin: Duration,
+    block: Duration,
+) -> Result<Option<Sample>, BridgeError> {
+    let start = std::time::Instant::now();
+    while start.elapsed() < spin {
+        match subscriber.try_recv() {
+            Ok(Some(sample)) => return Ok(Some(sample)),
+            Ok(None) => std::thread::yield_now(),
+            Err(e) => return Err(BridgeError::network("receive", e)),
+        }
+    }
+    subscriber
+        .recv_timeout(block)
+        .map_err(|e| BridgeError::network("receive", e))
 }
 
 #[cfg(test)]

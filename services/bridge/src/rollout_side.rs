@@ -41,6 +41,9 @@ pub struct RolloutBridge {
     pub credentials: Option<Credentials>,
     /// The largest encoded snapshot of the run's learner (the local sender is made for it).
     pub snapshot_bytes: usize,
+    /// How long an idle loop polls for the workers' next episode before it sleeps (as
+    /// every service does, `--spin-us`): a burst then costs no sleep and wake-up apiece.
+    pub spin: Duration,
 }
 
 impl RolloutBridge {
@@ -76,7 +79,9 @@ impl RolloutBridge {
         let mut last_query: Option<Instant> = None;
         let mut changed = true;
         let mut stopping_quiet_since: Option<Instant> = None;
+        let mut turn = 0u64;
         loop {
+            turn += 1;
             let mut busy = false;
 
             // The newest snapshot, from the subscription or (until one came) by asking.
@@ -173,7 +178,8 @@ impl RolloutBridge {
                 changed = false;
             }
 
-            if wire_run::stop_requested(node) {
+            // Looked at every 64th turn: the check is a zero sleep, ~60 µs of timer slack.
+            if stopping_quiet_since.is_some() || wire_run::stop_requested_every(node, turn) {
                 let quiet = stopping_quiet_since.get_or_insert_with(Instant::now);
                 if busy {
                     *quiet = Instant::now();
@@ -188,7 +194,7 @@ impl RolloutBridge {
             if !busy {
                 // Idle: wait for the workers' next episode, or for IDLE (then the network
                 // is looked at again).
-                episodes_from_workers.wait(Duration::ZERO, IDLE)?;
+                episodes_from_workers.wait(self.spin, IDLE)?;
             }
         }
     }

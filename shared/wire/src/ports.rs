@@ -210,16 +210,34 @@ impl<T: Item, H: Header> Sender<T, H> {
         header: H,
         fill: impl FnOnce(&mut [T]) -> Result<(), E>,
     ) -> Result<usize, E> {
+        let reached = self.send_slice_unannounced(len, header, fill)?;
+        Ok(self.wake(reached)?)
+    }
+
+    /// [`Self::send_slice`] without waking the receivers: a sender that sends several
+    /// samples in a row wakes them once, after the last ([`Self::wake_receivers`]), and
+    /// saves a system call on each side for every other sample. Receivers block for a
+    /// bounded time only, so a sample nobody was woken for is still found.
+    pub fn send_slice_unannounced<E: From<WireError>>(
+        &self,
+        len: usize,
+        header: H,
+        fill: impl FnOnce(&mut [T]) -> Result<(), E>,
+    ) -> Result<usize, E> {
         let mut sample = self
             .publisher
             .loan_slice(len)
             .map_err(|e| WireError::ipc("loan a sample", e))?;
         *sample.user_header_mut() = header;
         fill(sample.payload_mut())?;
-        let reached = sample
+        Ok(sample
             .send()
-            .map_err(|e| WireError::ipc("send a sample", e))?;
-        Ok(self.wake(reached)?)
+            .map_err(|e| WireError::ipc("send a sample", e))?)
+    }
+
+    /// Wake the receivers of samples sent with [`Self::send_slice_unannounced`].
+    pub fn wake_receivers(&self) -> Result<(), WireError> {
+        self.notify()
     }
 
     /// Send a copy of `items` behind `header` and wake the receivers.
