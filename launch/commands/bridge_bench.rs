@@ -96,10 +96,11 @@ pub fn run(args: &BridgeBenchArgs) -> Result<()> {
 
 /// The rounds, each across the bridge and then over the bare pair.
 ///
-/// The bench's ends in the two domains are made once for all rounds, as a run's
-/// processes are: a publisher that goes takes with it (its shared memory) the samples it
-/// sent that nobody read yet, so a worker made afresh each round lost the last of them
-/// now and then, and the next round waited for them in vain.
+/// The bench's ends in the two domains are made once for all rounds and live until the
+/// last is measured, as a run's processes do: a worker made afresh each round, and
+/// dropped as soon as it had sent its burst, now and then lost the samples the rollout
+/// host's bridge had not taken yet, and the round waited for them in vain
+/// (docs/bridge.md, "Numbers").
 fn measure_rounds(
     args: &BridgeBenchArgs,
     hosts: &Hosts,
@@ -115,26 +116,24 @@ fn measure_rounds(
     // Not joined: a worker stuck on a full buffer (a bridge that stands) must not keep
     // the bench from saying why it stopped; it ends with the process.
     std::thread::spawn(move || {
+        // A worker of the rollout host: a node and a sender of its own, for the whole
+        // bench; each request sends `episodes` numbered from the one asked.
         let values = burst;
-        {
-            // A worker of the rollout host: a node and a sender of its own, for the
-            // whole bench; each request sends `episodes` numbered from the one asked.
-            let worker = (|| -> Result<_> {
-                let node = wire_run::node(rollout_run, "bench-worker")?;
-                let channel = Channel::open(&node, ServiceNames::new(rollout_run).episodes()?)?;
-                let sender = channel.sender(values.len())?;
-                Ok((node, channel, sender))
-            })();
-            for first in asked {
-                let result = match &worker {
-                    Ok((_, _, sender)) => (0..episodes as u64)
-                        .try_for_each(|i| sender.send_copy(header(first + i), &values).map(drop))
-                        .context("the bench's worker"),
-                    Err(err) => Err(anyhow::anyhow!("the bench's worker: {err:#}")),
-                };
-                if done.send(result).is_err() {
-                    break;
-                }
+        let worker = (|| -> Result<_> {
+            let node = wire_run::node(rollout_run, "bench-worker")?;
+            let channel = Channel::open(&node, ServiceNames::new(rollout_run).episodes()?)?;
+            let sender = channel.sender(values.len())?;
+            Ok((node, channel, sender))
+        })();
+        for first in asked {
+            let result = match &worker {
+                Ok((_, _, sender)) => (0..episodes as u64)
+                    .try_for_each(|i| sender.send_copy(header(first + i), &values).map(drop))
+                    .context("the bench's worker"),
+                Err(err) => Err(anyhow::anyhow!("the bench's worker: {err:#}")),
+            };
+            if done.send(result).is_err() {
+                break;
             }
         }
     });
