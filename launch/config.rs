@@ -47,9 +47,17 @@ pub struct RunSettings {
     /// in-process one.
     #[serde(default)]
     pub deterministic: bool,
+    /// On-policy learners: a worker whose share of a version is done takes over unstarted
+    /// slots of a slower one (false: every worker collects exactly its share).
+    #[serde(default = "yes")]
+    pub take_over_slots: bool,
     /// Checkpoint the learner every this many updates (0: only at the end of the run).
     #[serde(default = "ten")]
     pub checkpoint_every: u64,
+}
+
+fn yes() -> bool {
+    true
 }
 
 fn ten() -> u64 {

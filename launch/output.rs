@@ -18,8 +18,18 @@ use serde::Serialize;
 use crate::config::RunConfig;
 use crate::report::data::parse_metrics;
 
-const METRICS_HEADER: &str =
-    "step,episodes,env_steps,wall_s,mean_return,mean_steps,basis_size,eval_mean_return,eval_mean_steps";
+const METRICS_HEADER: &str = "step,episodes,env_steps,wall_s,mean_return,mean_steps,basis_size,\
+                              eval_mean_return,eval_mean_steps,written_off_episodes,moved_slots";
+
+/// What an on-policy run's allotment did up to an update, over the learner's
+/// incarnations (`docs/design.md` §3.2; 0 in process and off-policy).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct AllotmentCounts {
+    /// Allotted episodes of replaced workers' unfinished shares, written off.
+    pub written_off: u64,
+    /// Slots taken from a slow worker before it started them, given to another.
+    pub moved: u64,
+}
 
 /// The learner's checkpoint inside a run's directory.
 pub const CHECKPOINT_FILE: &str = "checkpoint.bin";
@@ -79,6 +89,9 @@ pub struct Summary {
     /// Allotted episodes of a replaced worker's unfinished share that an on-policy learner
     /// wrote off (arrived or not) and had the replacement collect again.
     pub written_off_episodes: u64,
+    /// Allotted slots an on-policy learner took from a slow worker before it started them
+    /// and gave to a worker whose share was done (`run.take_over_slots`); services only.
+    pub moved_slots: u64,
     /// Episodes that were published but never learned from: refused at a boundary
     /// (malformed, non-finite, foreign run) or lost with a killed learner.
     pub dropped_episodes: u64,
@@ -193,6 +206,7 @@ impl Summary {
             basis_size: last.basis_size,
             stale_episodes: 0,
             written_off_episodes: 0,
+            moved_slots: 0,
             dropped_episodes: 0,
             refused_episodes: 0,
             worker_restarts: 0,
@@ -252,7 +266,7 @@ impl RunOutput {
             earlier_wall_s,
         };
         if last_row < checkpointed.updates {
-            output.row(checkpointed, None)?;
+            output.row(checkpointed, None, AllotmentCounts::default())?;
         }
         Ok(output)
     }
@@ -276,13 +290,18 @@ impl RunOutput {
     }
 
     /// Append one metrics row; the evaluation columns stay empty when none ran.
-    pub fn row(&mut self, stats: &UpdateStats, eval: Option<&Evaluation>) -> Result<()> {
+    pub fn row(
+        &mut self,
+        stats: &UpdateStats,
+        eval: Option<&Evaluation>,
+        allotment: AllotmentCounts,
+    ) -> Result<()> {
         let (eval_return, eval_steps) = eval.map_or((String::new(), String::new()), |e| {
             (e.mean_return.to_string(), e.mean_steps.to_string())
         });
         writeln!(
             self.metrics,
-            "{},{},{},{:.3},{},{},{},{eval_return},{eval_steps}",
+            "{},{},{},{:.3},{},{},{},{eval_return},{eval_steps},{},{}",
             stats.updates,
             stats.episodes,
             stats.env_steps,
@@ -290,6 +309,8 @@ impl RunOutput {
             stats.mean_return,
             stats.mean_steps,
             stats.basis_size,
+            allotment.written_off,
+            allotment.moved,
         )?;
         // Flushed per row: a run that is stopped keeps every row it reported.
         self.metrics.flush().context("write metrics.csv")

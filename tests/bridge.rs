@@ -445,6 +445,59 @@ fn a_killed_rollout_host_is_counted_and_a_new_one_takes_its_place() {
     assert_eq!(count(&summary, "duplicate_episodes"), 0, "{summary}");
 }
 
+/// REINFORCE on the pole, E = 4: one local worker, one joined.
+const ON_POLICY_POLE: &str = "[run]\nenv = \"pole\"\nalgorithm = \"reinforce\"\nseed = 5\n\
+                              steps = 3000\n[evaluation]\nepisodes = 2\n";
+
+#[test]
+fn an_on_policy_run_goes_on_when_a_rollout_host_dies_and_never_comes_back() {
+    let scratch = Scratch::new("bridge-host-left");
+    let preset = scratch.preset("pole", ON_POLICY_POLE);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let out = scratch.path("learner");
+    let learner = Launch::start(
+        &preset,
+        &out,
+        &[
+            "--listen",
+            &endpoint,
+            "--workers",
+            "1",
+            "--remote-workers",
+            "1",
+        ],
+    );
+    learner.run_id(Duration::from_secs(30));
+    let mut host = Joined::start(&endpoint, &scratch.path("host"), &["--workers", "1"]);
+    wait_for_hosts(
+        &out,
+        Duration::from_secs(60),
+        "the host forwarding",
+        |hosts| hosts.first().is_some_and(|h| count(h, "received") > 0),
+    );
+    let host_run = host.local_run().expect("the host's domain");
+    kill_host(&mut host.child, host_run);
+    assert!(gprl_wire::run::clean_dead_run(host_run).expect("clean the dead host"));
+    // Nobody rejoins: the shares of the gone worker are written off and the local worker
+    // collects the rest of the run's batches.
+    let (status, stderr) = learner.finish(Duration::from_secs(120));
+    assert!(
+        status.success(),
+        "the learner host failed: {status}\n{stderr}"
+    );
+    let summary = summary(&out);
+    assert_eq!(count(&summary, "gradient_steps"), 3000, "{summary}");
+    assert_eq!(count(&summary, "episodes"), 3000 * 4, "{summary}");
+    assert_eq!(count(&summary, "duplicate_episodes"), 0, "{summary}");
+    let by_worker = summary["episodes_published_by_worker"]
+        .as_array()
+        .expect("per worker")
+        .iter()
+        .map(|v| v.as_u64().expect("a count"))
+        .collect::<Vec<u64>>();
+    assert!(by_worker[0] > by_worker[1], "{summary}");
+}
+
 #[test]
 fn rollout_hosts_stop_and_clean_up_when_the_learner_host_is_killed() {
     let scratch = Scratch::new("bridge-learner-killed");

@@ -1,10 +1,11 @@
 //! On-policy collection across processes (`docs/design.md` §3.2), end to end with real
 //! processes: a version's batch is the episodes allotted with it, so a run without
-//! faults learns what the in-process loop learns, to the bit; a slow worker's
-//! episodes still make its share of every update (none is stale), and a worker killed
-//! mid-share has that share written off, counted and collected again by its
-//! replacement, and the run finishes. The `Launch` guard kills and reaps whatever is
-//! left when a test ends.
+//! faults where no slot moved learns what the in-process loop learns, to the bit; a slow
+//! worker's episodes still make its share of every update (none is stale), or, with
+//! `run.take_over_slots`, the others take over the slots it has not started and every
+//! batch is still whole; and a worker killed mid-share has that share written off,
+//! counted and collected again by its replacement, and the run finishes. The `Launch`
+//! guard kills and reaps whatever is left when a test ends.
 
 mod common;
 
@@ -17,8 +18,10 @@ const WAIT: Duration = Duration::from_secs(60);
 
 /// REINFORCE on the pole, E = 6 over 3 workers (shares of 2 each), worker 2's
 /// environment sleeping 2 ms a step: ~20 times slower than the others at the start.
+/// Nobody takes over its slots: each worker collects its share.
 const SLOW_WORKER: &str = "[run]\nenv = \"pole\"\nalgorithm = \"reinforce\"\nseed = 3\n\
-                           steps = 8\nworkers = 3\n[algorithm]\nepisodes_per_step = 6\n\
+                           steps = 8\nworkers = 3\ntake_over_slots = false\n\
+                           [algorithm]\nepisodes_per_step = 6\n\
                            [evaluation]\nepisodes = 2\n[simulator]\nstep_cost_us = 2000\n\
                            step_cost_mode = \"sleep\"\nstep_cost_workers = [2]\n";
 
@@ -38,18 +41,14 @@ fn a_slow_worker_still_collects_its_share_of_every_update_and_nothing_is_stale()
     // stale; with the allotment every published episode belongs to a batch.
     assert_eq!(count(&summary, "stale_episodes"), 0, "{summary}");
     assert_eq!(count(&summary, "written_off_episodes"), 0, "{summary}");
+    assert_eq!(count(&summary, "moved_slots"), 0, "{summary}");
     assert_eq!(
         count(&summary, "episodes_published"),
         count(&summary, "episodes_received"),
         "{summary}"
     );
     assert_eq!(count(&summary, "lost_episodes"), 0, "{summary}");
-    let by_worker: Vec<u64> = summary["episodes_published_by_worker"]
-        .as_array()
-        .expect("per worker")
-        .iter()
-        .map(|v| v.as_u64().expect("a count"))
-        .collect();
+    let by_worker = published_by_worker(&summary);
     // Each worker published its share of the 8 updates (2 each) and at most the share of
     // the version published with the target (collected, not learned from): nothing was
     // stale, so every other one of them entered its version's update.
@@ -60,6 +59,77 @@ fn a_slow_worker_still_collects_its_share_of_every_update_and_nothing_is_stale()
             "worker {worker}: {published}\n{summary}"
         );
     }
+    assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
+}
+
+fn published_by_worker(summary: &serde_json::Value) -> Vec<u64> {
+    summary["episodes_published_by_worker"]
+        .as_array()
+        .expect("per worker")
+        .iter()
+        .map(|v| v.as_u64().expect("a count"))
+        .collect()
+}
+
+/// The `moved_slots` column of `metrics.csv` in `out`, one value per update.
+fn moved_by_update(out: &std::path::Path) -> Vec<u64> {
+    let text = std::fs::read_to_string(out.join("metrics.csv")).expect("metrics.csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("a header").split(',').collect();
+    let column = header
+        .iter()
+        .position(|h| *h == "moved_slots")
+        .expect("a moved_slots column");
+    lines
+        .map(|row| {
+            row.split(',')
+                .nth(column)
+                .and_then(|v| v.parse().ok())
+                .unwrap_or_else(|| panic!("bad metrics row {row}"))
+        })
+        .collect()
+}
+
+/// REINFORCE on the pole, E = 12 over 3 workers (shares of 4), worker 2's environment
+/// sleeping 2 ms a step: its first episode of a version takes ≥ 36 ms, the others' whole
+/// shares a few.
+const TAKEN_OVER: &str = "[run]\nenv = \"pole\"\nalgorithm = \"reinforce\"\nseed = 3\n\
+                          steps = 6\nworkers = 3\n[algorithm]\nepisodes_per_step = 12\n\
+                          [evaluation]\nepisodes = 2\n[simulator]\nstep_cost_us = 2000\n\
+                          step_cost_mode = \"sleep\"\nstep_cost_workers = [2]\n";
+
+#[test]
+fn the_others_take_over_a_slow_workers_unstarted_slots_and_every_batch_is_whole() {
+    let scratch = Scratch::new("onpolicy-take-over");
+    let preset = scratch.preset("take-over", TAKEN_OVER);
+    let out = scratch.path("run");
+    let launch = Launch::start(&preset, &out, &[]);
+    let run = launch.run_id(WAIT);
+    let (status, stderr) = launch.finish(WAIT);
+    assert!(status.success(), "the run failed: {status}\n{stderr}");
+    let summary = summary(&out);
+    assert_eq!(count(&summary, "gradient_steps"), 6, "{summary}");
+    assert_eq!(count(&summary, "episodes"), 6 * 12, "{summary}");
+    // Every started episode entered its batch: none stale, lost, twice or written off.
+    assert_eq!(count(&summary, "stale_episodes"), 0, "{summary}");
+    assert_eq!(count(&summary, "written_off_episodes"), 0, "{summary}");
+    assert_eq!(count(&summary, "duplicate_episodes"), 0, "{summary}");
+    assert_eq!(count(&summary, "lost_episodes"), 0, "{summary}");
+    assert_eq!(
+        count(&summary, "episodes_published"),
+        count(&summary, "episodes_received"),
+        "{summary}"
+    );
+    let moved = count(&summary, "moved_slots");
+    assert!(moved > 0, "no slot moved: {summary}");
+    let by_update = moved_by_update(&out);
+    assert_eq!(by_update.len(), 6);
+    assert!(by_update.windows(2).all(|w| w[0] <= w[1]), "{by_update:?}");
+    assert!(by_update[5] > 0 && by_update[5] <= moved, "{by_update:?}");
+    // The slow worker collected fewer than its 6 × 4: what it did not start, the others
+    // did (with every batch whole, they published the rest).
+    let by_worker = published_by_worker(&summary);
+    assert!(by_worker[2] < 6 * 4, "{by_worker:?}");
     assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
 }
 
@@ -91,8 +161,10 @@ fn a_worker_killed_mid_share_has_the_share_written_off_and_the_run_finishes() {
     assert_eq!(count(&summary, "worker_restarts"), 1, "{summary}");
     assert_eq!(count(&summary, "gradient_steps"), 5, "{summary}");
     assert_eq!(count(&summary, "episodes"), 5 * 4, "{summary}");
-    // The whole share of the killed incarnation, whether its episodes had arrived or not.
-    assert_eq!(count(&summary, "written_off_episodes"), 2, "{summary}");
+    // The whole share of the killed incarnation, whether its episodes had arrived or not:
+    // 2, or 1 when worker 0 had taken over the slot it had not started yet.
+    let written_off = count(&summary, "written_off_episodes");
+    assert!((1..=2).contains(&written_off), "{summary}");
     assert_eq!(count(&summary, "stale_episodes"), 0, "{summary}");
     // A worker killed between sending an episode and reporting it is one short.
     let published = count(&summary, "episodes_published");
@@ -134,12 +206,22 @@ fn without_faults_the_allotment_collects_what_the_inprocess_loop_does() {
         );
         assert!(!single.iter().all(|&p| p == 0.0), "nothing was learned");
         // Not --deterministic: the workers run free within their shares; with several
-        // environments a share's episodes end in any order.
-        for envs in ["1", "3"] {
-            let out = scratch.path(&format!("{algorithm}-services-{envs}"));
-            let multi = learned(&preset, &out, &["--envs-per-worker", envs]);
-            assert_eq!(multi, single, "{algorithm}, {envs} environments per worker");
-            assert_eq!(count(&summary(&out), "stale_episodes"), 0);
+        // environments a share's episodes end in any order. A moved slot is collected by
+        // another worker (the same in distribution, not the same episode), so with
+        // slots taken over the parameters are the same only where none moved.
+        for (envs, take_over) in [("1", "false"), ("3", "false"), ("1", "true")] {
+            let out = scratch.path(&format!("{algorithm}-services-{envs}-{take_over}"));
+            let set = format!("run.take_over_slots={take_over}");
+            let multi = learned(&preset, &out, &["--envs-per-worker", envs, "--set", &set]);
+            let summary = summary(&out);
+            assert_eq!(count(&summary, "stale_episodes"), 0);
+            assert_eq!(
+                count(&summary, "episodes"),
+                count(&summary, "gradient_steps") * 4
+            );
+            if count(&summary, "moved_slots") == 0 {
+                assert_eq!(multi, single, "{algorithm}, {envs} environments per worker");
+            }
         }
     }
 }

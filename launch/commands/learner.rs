@@ -45,6 +45,7 @@ pub fn run(args: LearnerArgs) -> Result<()> {
         batching: config.algorithm.batching(),
         cadence: config.cadence(),
         deterministic: config.run.deterministic,
+        take_over_slots: config.run.take_over_slots,
         spin: args.service.spin(),
         resumed: None,
         checkpoints: Checkpoints {

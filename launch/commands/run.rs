@@ -18,7 +18,9 @@ use gprl_wire::run as wire_run;
 
 use crate::config::{self, Overrides, RunConfig};
 use crate::exit::bad_input;
-use crate::output::{finished_summary, no_updates, RunOutput, Summary, CHECKPOINT_FILE, RUN_FILES};
+use crate::output::{
+    finished_summary, no_updates, AllotmentCounts, RunOutput, Summary, CHECKPOINT_FILE, RUN_FILES,
+};
 use crate::progress::Progress;
 
 #[derive(Args)]
@@ -481,7 +483,8 @@ impl<L: Learner> Transport<L> for RunFiles<'_, L> {
         stats: &UpdateStats,
         evaluation: Option<&Evaluation>,
     ) -> Result<()> {
-        self.output.row(stats, evaluation)?;
+        self.output
+            .row(stats, evaluation, AllotmentCounts::default())?;
         self.progress.update(stats, self.output.wall_s());
         Ok(())
     }

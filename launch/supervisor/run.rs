@@ -39,7 +39,7 @@ use super::fleet::{Fleet, Replaced, Role, GRACE};
 use super::remote::RemoteHosts;
 use super::tally::{LearnerCounts, Tally};
 use crate::config::RunConfig;
-use crate::output::{no_updates, RunOutput, Summary};
+use crate::output::{no_updates, AllotmentCounts, RunOutput, Summary};
 use crate::progress::Progress;
 
 /// The file in the output directory that holds the run's id.
@@ -249,6 +249,7 @@ fn supervise(
     let mut summary = Summary::new(config, false, &last, eval.as_ref(), output.wall_s());
     summary.stale_episodes = learned.stale;
     summary.written_off_episodes = learned.written_off;
+    summary.moved_slots = learned.moved;
     summary.episodes_published_by_worker = tally.published_by_worker(config.run.workers);
     summary.refused_episodes = learned.refused;
     summary.dropped_episodes = learned.refused + lost;
@@ -300,7 +301,12 @@ fn record_updates(
 ) -> Result<()> {
     for report in tally.updates.drain(..) {
         let current = report.stats();
-        output.row(&current, report.evaluation().as_ref())?;
+        let counts = tally.learner_banked.plus(&LearnerCounts::of(&report));
+        let allotment = AllotmentCounts {
+            written_off: counts.written_off,
+            moved: counts.moved,
+        };
+        output.row(&current, report.evaluation().as_ref(), allotment)?;
         if let Some(progress) = progress {
             progress.update(&current, output.wall_s());
         }

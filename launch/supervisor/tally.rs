@@ -15,6 +15,7 @@ pub struct LearnerCounts {
     pub refused: u64,
     pub duplicates: u64,
     pub written_off: u64,
+    pub moved: u64,
 }
 
 impl LearnerCounts {
@@ -25,6 +26,7 @@ impl LearnerCounts {
             refused: report.refused,
             duplicates: report.duplicates,
             written_off: report.written_off,
+            moved: report.moved,
         }
     }
 
@@ -35,6 +37,7 @@ impl LearnerCounts {
             refused: self.refused + other.refused,
             duplicates: self.duplicates + other.duplicates,
             written_off: self.written_off + other.written_off,
+            moved: self.moved + other.moved,
         }
     }
 }

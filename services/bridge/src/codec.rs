@@ -218,6 +218,7 @@ impl From<&WorkerCounts> for WorkerReport {
             discarded: counts.discarded,
             in_flight: counts.in_flight,
             incarnation: counts.incarnation,
+            ..WorkerReport::default()
         }
     }
 }

@@ -286,6 +286,16 @@ impl LearnerBridge {
                                 slot.banked = plus(&slot.banked, counts);
                                 slot.banked.closing = false;
                                 slot.banked.in_flight = 0;
+                                // An on-policy learner must not wait for a worker that
+                                // may never come back: say it stopped.
+                                if !host.status.closed {
+                                    let gone = WorkerCounts {
+                                        closing: true,
+                                        ..slot.banked
+                                    };
+                                    let report = WorkerReport::from(&gone);
+                                    reports_to_launcher.send_copy(report_header, &[report])?;
+                                }
                             }
                         }
                         for slot in slots.values_mut() {

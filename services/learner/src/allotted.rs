@@ -7,6 +7,15 @@
 //! as it starts). Its predecessor's unfinished share is then written off whole — keeping
 //! the episodes that had finished before the death would keep the short ones — and the
 //! share goes to the replacement, with the same version.
+//!
+//! A worker that has started its whole share takes over unstarted slots of a slower one,
+//! in two steps so that no slot is ever started twice or by nobody: the learner first cuts
+//! the slow worker's share (the same version published again), and only once that worker
+//! reports the cut share's revision — from then on it starts nothing beyond it — does the
+//! learner give the slots it had not started to the other worker. A slot it started
+//! before it saw the cut stays its own. Which slots move depends on how far the workers
+//! got, never on how an episode turns out: the batch is still E episodes of the policy,
+//! every one started with the version kept.
 
 use std::collections::BTreeMap;
 
@@ -14,20 +23,50 @@ use gprl_rl::allotment::{schedule_split, Share, Ticket};
 use gprl_rl::schedule::Schedule;
 use gprl_rl::Episode;
 
+/// What a worker incarnation last reported of the allotment it obeys.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Progress {
+    pub incarnation: u64,
+    /// The allotment's learner epoch and version.
+    pub epoch: u64,
+    pub version: u64,
+    /// The revision of its share that it obeys, and the episodes it started under the
+    /// allotment.
+    pub revision: u32,
+    pub started: u32,
+    /// Its episodes running now.
+    pub running: u32,
+}
+
+/// Slots on their way from a slow worker to one whose share is done: the slow worker's
+/// share was cut to `cap` with revision `revision`.
+#[derive(Clone, Copy, Debug)]
+struct Move {
+    from: usize,
+    to: usize,
+    cap: u32,
+    revision: u32,
+}
+
 /// The batch of the version published last, as it fills up.
 struct Batch {
     version: u64,
+    /// The shares as published: what each worker may start.
     shares: Vec<Share>,
+    /// Per worker, the episodes the batch waits for: its share, except while its share is
+    /// cut and it has not said so yet — then the share before the cut (it may have started
+    /// them).
+    owed: Vec<u32>,
     /// Per worker, the arrived episodes of its share by slot.
     arrived: Vec<BTreeMap<u32, Episode>>,
     /// Per worker, the slots of its share whose episode was refused (malformed).
     refused: Vec<u32>,
+    moving: Option<Move>,
 }
 
 impl Batch {
     fn share_complete(&self, worker: usize) -> bool {
-        self.arrived[worker].len() + self.refused[worker] as usize
-            == self.shares[worker].episodes as usize
+        self.arrived[worker].len() + self.refused[worker] as usize == self.owed[worker] as usize
     }
 
     /// Whether `ticket` of worker `worker` names an open slot of the batch.
@@ -35,9 +74,38 @@ impl Batch {
         ticket.epoch == epoch
             && version == self.version
             && self.shares.get(worker).is_some_and(|share| {
-                share.incarnation == ticket.incarnation && ticket.slot < share.episodes
+                share.incarnation == ticket.incarnation && ticket.slot < self.owed[worker]
             })
             && !self.arrived[worker].contains_key(&ticket.slot)
+    }
+
+    /// Set worker `worker`'s share to `episodes` (a new revision).
+    fn set_share(&mut self, worker: usize, episodes: u32) {
+        let share = &mut self.shares[worker];
+        share.episodes = episodes;
+        share.revision += 1;
+    }
+
+    /// Call off a move under way: the cut share is whole again (the batch still waits for
+    /// every slot of it, so nothing was given away).
+    fn call_off_move(&mut self) {
+        if let Some(moving) = self.moving.take() {
+            self.set_share(moving.from, self.owed[moving.from]);
+        }
+    }
+
+    /// `progress` if it is of worker `worker`'s current share in this batch.
+    fn progress_here(
+        &self,
+        epoch: u64,
+        worker: usize,
+        progress: Option<Progress>,
+    ) -> Option<Progress> {
+        progress.filter(|p| {
+            p.incarnation == self.shares[worker].incarnation
+                && p.epoch == epoch
+                && p.version == self.version
+        })
     }
 }
 
@@ -49,6 +117,15 @@ pub struct Allotment {
     schedule: Schedule,
     /// The latest incarnation heard from each worker (`None`: not heard yet).
     incarnations: Vec<Option<u64>>,
+    /// What each worker's latest incarnation last said of its allotment (`None`: nothing
+    /// yet, or it does not say: a joined host's workers, whose reports cross the bridge
+    /// without it, neither give nor take slots).
+    progress: Vec<Option<Progress>>,
+    /// Workers that left and have no replacement coming (a joined host went away): they
+    /// get no share until a new incarnation of theirs reports.
+    departed: Vec<bool>,
+    /// Whether a worker whose share is done takes over unstarted slots of another.
+    take_over: bool,
     /// `None` before the first allotment and between a batch's use and the next one.
     batch: Option<Batch>,
 }
@@ -63,12 +140,27 @@ pub enum Heard {
     Reallotted(u32),
 }
 
+/// What [`Allotment::take_over`] did to the open batch.
+#[derive(Debug, PartialEq, Eq)]
+pub enum TakenOver {
+    /// Nothing to move, or a cut share has not reached its worker yet.
+    Nothing,
+    /// A slow worker's share was cut: publish the allotment again.
+    Cut,
+    /// The cut reached its worker: this many slots went to another worker (publish the
+    /// allotment again; 0 when the slow worker had started them all by then).
+    Moved(u32),
+}
+
 impl Allotment {
-    pub fn new(epoch: u64, workers: u32, episodes: usize) -> Self {
+    pub fn new(epoch: u64, workers: u32, episodes: usize, take_over: bool) -> Self {
         Self {
             epoch,
             schedule: Schedule::new(workers, episodes),
             incarnations: vec![None; workers as usize],
+            progress: vec![None; workers as usize],
+            departed: vec![false; workers as usize],
+            take_over,
             batch: None,
         }
     }
@@ -92,16 +184,71 @@ impl Allotment {
         }
         *known = Some(incarnation);
         let w = worker as usize;
+        self.progress[w] = None;
+        self.departed[w] = false;
         match &mut self.batch {
             Some(batch)
                 if batch.shares[w].incarnation < incarnation && !batch.share_complete(w) =>
             {
                 // The launcher starts a replacement only once its predecessor is dead, so
                 // the predecessor's share can never be completed.
+                if batch.moving.is_some_and(|m| m.from == w || m.to == w) {
+                    batch.call_off_move();
+                }
                 batch.arrived[w].clear();
                 batch.refused[w] = 0;
                 batch.shares[w].incarnation = incarnation;
-                Heard::Reallotted(batch.shares[w].episodes)
+                Heard::Reallotted(batch.owed[w])
+            }
+            _ => Heard::Nothing,
+        }
+    }
+
+    /// Worker `worker` said how far it got with the allotment it obeys (a report of an
+    /// incarnation other than the latest heard is old news).
+    pub fn progressed(&mut self, worker: u32, progress: Progress) {
+        let w = worker as usize;
+        if self.incarnations.get(w).copied().flatten() == Some(progress.incarnation)
+            && progress.epoch != 0
+        {
+            self.progress[w] = Some(progress);
+        }
+    }
+
+    /// Worker `worker`'s incarnation `incarnation` stopped, and no replacement is coming
+    /// (its host left the run): its unfinished share is written off whole, as a dead
+    /// worker's is, and its slots go to the workers still there, so the batch does not
+    /// wait for it; until a new incarnation of it reports it gets no share.
+    pub fn left(&mut self, worker: u32, incarnation: u64) -> Heard {
+        let w = worker as usize;
+        if self.incarnations.get(w).copied().flatten() != Some(incarnation) {
+            return Heard::Nothing;
+        }
+        self.departed[w] = true;
+        self.progress[w] = None;
+        let here: Vec<usize> = (0..self.departed.len())
+            .filter(|&v| !self.departed[v])
+            .collect();
+        match &mut self.batch {
+            Some(batch)
+                if batch.shares[w].incarnation == incarnation
+                    && !batch.share_complete(w)
+                    && !here.is_empty() =>
+            {
+                batch.call_off_move();
+                let owed = batch.owed[w];
+                batch.arrived[w].clear();
+                batch.refused[w] = 0;
+                batch.owed[w] = 0;
+                batch.set_share(w, 0);
+                for (k, &v) in here.iter().cycle().take(owed as usize).enumerate() {
+                    batch.owed[v] += 1;
+                    if k < here.len() {
+                        batch.shares[v].revision += 1;
+                    }
+                    batch.shares[v].episodes = batch.owed[v];
+                }
+                Heard::Reallotted(owed)
             }
             _ => Heard::Nothing,
         }
@@ -109,20 +256,37 @@ impl Allotment {
 
     /// Allot version `version`'s batch; the shares to publish with it.
     pub fn open(&mut self, version: u64) -> Vec<Share> {
-        let split = schedule_split(&self.schedule, version);
+        let mut split = schedule_split(&self.schedule, version);
+        // A departed worker's part goes round the others.
+        let here: Vec<usize> = (0..split.len()).filter(|&v| !self.departed[v]).collect();
+        if !here.is_empty() {
+            let mut next = here.iter().cycle();
+            for w in 0..split.len() {
+                if self.departed[w] {
+                    for _ in 0..std::mem::take(&mut split[w]) {
+                        if let Some(&v) = next.next() {
+                            split[v] += 1;
+                        }
+                    }
+                }
+            }
+        }
         let shares: Vec<Share> = split
             .into_iter()
             .zip(&self.incarnations)
             .map(|(episodes, incarnation)| Share {
                 incarnation: incarnation.unwrap_or(0),
                 episodes,
+                revision: 0,
             })
             .collect();
         self.batch = Some(Batch {
             version,
             arrived: vec![BTreeMap::new(); shares.len()],
             refused: vec![0; shares.len()],
+            owed: shares.iter().map(|s| s.episodes).collect(),
             shares: shares.clone(),
+            moving: None,
         });
         shares
     }
@@ -130,6 +294,95 @@ impl Allotment {
     /// The shares of the open batch (to publish again after a reallotment).
     pub fn shares(&self) -> Option<&[Share]> {
         self.batch.as_ref().map(|b| b.shares.as_slice())
+    }
+
+    /// One step of moving unstarted slots from a slow worker to one that has started its
+    /// whole share, from what the workers reported: finish the move under way once the
+    /// cut share has reached its worker, or else cut the share of the worker with the most
+    /// slots it has not started, so that they are shared with the idle one.
+    pub fn take_over(&mut self) -> TakenOver {
+        let epoch = self.epoch;
+        let Some(batch) = self.batch.as_mut().filter(|_| self.take_over) else {
+            return TakenOver::Nothing;
+        };
+        if let Some(moving) = batch.moving {
+            let Some(seen) = batch
+                .progress_here(epoch, moving.from, self.progress[moving.from])
+                .filter(|p| p.revision >= moving.revision)
+            else {
+                return TakenOver::Nothing;
+            };
+            // From this report on the worker starts nothing beyond max(cap, started): the
+            // rest of what it owed is free.
+            let kept = moving.cap.max(seen.started).min(batch.owed[moving.from]);
+            let moved = batch.owed[moving.from] - kept;
+            batch.moving = None;
+            if kept != moving.cap {
+                batch.set_share(moving.from, kept);
+            }
+            batch.owed[moving.from] = kept;
+            if moved > 0 {
+                let to = batch.shares[moving.to].episodes + moved;
+                batch.set_share(moving.to, to);
+                batch.owed[moving.to] += moved;
+            }
+            return TakenOver::Moved(moved);
+        }
+        let workers = batch.shares.len();
+        let here = |w: usize| batch.progress_here(epoch, w, self.progress[w]);
+        // A worker that started its whole share (the share it holds is the latest), idle
+        // ones first.
+        let Some((to, idle)) = (0..workers)
+            .filter_map(|w| {
+                let p = here(w)?;
+                let share = batch.shares[w];
+                (p.revision == share.revision && p.started >= share.episodes)
+                    .then_some((w, p.running == 0))
+            })
+            .max_by_key(|&(w, idle)| (idle, std::cmp::Reverse(w)))
+        else {
+            return TakenOver::Nothing;
+        };
+        // The worker with the most slots not started, as far as its reports say: one busy
+        // with its share as it holds it now (an idle one starts its slots itself, and one
+        // that has not seen its latest share yet may be starting the slots just given to
+        // it), or one that has not reported on this version at all (it has started none
+        // of it, as far as the learner knows; its share is unchanged since the allotment).
+        let Some((from, unstarted)) = (0..workers)
+            .filter(|&w| w != to && self.progress[w].is_some())
+            .filter_map(|w| {
+                let share = batch.shares[w];
+                let started = match here(w) {
+                    Some(p) if p.revision == share.revision && p.running > 0 => p.started,
+                    Some(_) => return None,
+                    None if share.revision == 0 => 0,
+                    None => return None,
+                };
+                Some((w, share.episodes.saturating_sub(started)))
+            })
+            .max_by_key(|&(w, unstarted)| (unstarted, std::cmp::Reverse(w)))
+        else {
+            return TakenOver::Nothing;
+        };
+        // Half of them, so both end about together; a worker still running its last
+        // episode takes one only when the other has two or more to go.
+        let share = if idle {
+            unstarted.div_ceil(2)
+        } else {
+            unstarted / 2
+        };
+        if share == 0 {
+            return TakenOver::Nothing;
+        }
+        let cap = batch.shares[from].episodes - share;
+        batch.set_share(from, cap);
+        batch.moving = Some(Move {
+            from,
+            to,
+            cap,
+            revision: batch.shares[from].revision,
+        });
+        TakenOver::Cut
     }
 
     /// Take `episode` into the open batch if its ticket names a slot of it; otherwise
@@ -154,8 +407,10 @@ impl Allotment {
         let w = worker as usize;
         match self.batch.as_mut() {
             Some(batch) if batch.open_slot(self.epoch, w, version, ticket) => {
+                batch.call_off_move();
                 batch.refused[w] += 1;
-                batch.shares[w].episodes += 1;
+                batch.owed[w] += 1;
+                batch.set_share(w, batch.owed[w]);
                 true
             }
             _ => false,
@@ -201,7 +456,7 @@ mod tests {
 
     /// Three workers heard at incarnation 0, E = 4, version 0 open: shares 2, 1, 1.
     fn opened() -> Allotment {
-        let mut allotment = Allotment::new(9, 3, 4);
+        let mut allotment = Allotment::new(9, 3, 4, true);
         assert!(!allotment.heard_every_worker());
         for w in 0..3 {
             assert_eq!(allotment.heard(w, 0), Heard::Nothing);
@@ -279,7 +534,8 @@ mod tests {
             shares[0],
             Share {
                 incarnation: 1,
-                episodes: 2
+                episodes: 2,
+                revision: 0,
             }
         );
         assert_eq!(shares[1].incarnation, 0);
@@ -326,5 +582,191 @@ mod tests {
             .admit(ticket(9, 0, 1), episode(1, 2, 0))
             .expect("the new slot");
         assert_eq!(allotment.take_batch().map(|b| b.len()), Some(4));
+    }
+
+    fn progress(revision: u32, started: u32, running: u32) -> Progress {
+        Progress {
+            incarnation: 0,
+            epoch: 9,
+            version: 0,
+            revision,
+            started,
+            running,
+        }
+    }
+
+    /// Three workers at incarnation 0, E = 12, version 0 open: shares of 4.
+    fn opened_twelve(take_over: bool) -> Allotment {
+        let mut allotment = Allotment::new(9, 3, 12, take_over);
+        for w in 0..3 {
+            allotment.heard(w, 0);
+        }
+        allotment.open(0);
+        allotment
+    }
+
+    fn episodes(allotment: &Allotment) -> Vec<u32> {
+        let shares = allotment.shares().expect("open");
+        shares.iter().map(|s| s.episodes).collect()
+    }
+
+    #[test]
+    fn slots_move_to_a_worker_done_with_its_share_only_once_the_cut_reaches_the_slow_one() {
+        let mut allotment = opened_twelve(true);
+        assert_eq!(allotment.take_over(), TakenOver::Nothing, "nobody reported");
+        allotment.progressed(0, progress(0, 4, 0)); // done and idle
+        allotment.progressed(1, progress(0, 4, 1)); // done, running its last
+        allotment.progressed(2, progress(0, 1, 1)); // three not started
+        assert_eq!(allotment.take_over(), TakenOver::Cut);
+        // Worker 2 keeps one of its three unstarted slots for now; the idle worker is to
+        // take two, but nothing is given before worker 2 has seen the cut.
+        assert_eq!(episodes(&allotment), vec![4, 4, 2]);
+        assert_eq!(allotment.take_over(), TakenOver::Nothing, "no answer yet");
+        allotment.progressed(2, progress(0, 2, 1)); // an old report
+        assert_eq!(
+            allotment.take_over(),
+            TakenOver::Nothing,
+            "not the cut's revision"
+        );
+        // It saw the cut after it had started a third: that one stays its own.
+        allotment.progressed(2, progress(1, 3, 1));
+        assert_eq!(allotment.take_over(), TakenOver::Moved(1));
+        assert_eq!(episodes(&allotment), vec![5, 4, 3]);
+        let revisions: Vec<u32> = allotment
+            .shares()
+            .expect("open")
+            .iter()
+            .map(|s| s.revision)
+            .collect();
+        assert_eq!(revisions, vec![1, 0, 2]);
+        // Worker 0 has not reported its new share yet: no further move.
+        assert_eq!(allotment.take_over(), TakenOver::Nothing);
+
+        // The batch is what the shares now say: worker 2's slots 0-2, worker 0's 0-4.
+        for slot in 0..4 {
+            allotment
+                .admit(ticket(9, 0, slot), episode(1, u64::from(slot), 0))
+                .expect("worker 1's");
+        }
+        for slot in 0..3 {
+            allotment
+                .admit(ticket(9, 0, slot), episode(2, u64::from(slot), 0))
+                .expect("worker 2's");
+        }
+        assert!(allotment.admit(ticket(9, 0, 3), episode(2, 3, 0)).is_err());
+        for slot in 0..5 {
+            assert!(allotment.take_batch().is_none());
+            allotment
+                .admit(ticket(9, 0, slot), episode(0, u64::from(slot), 0))
+                .expect("worker 0's, the moved one too");
+        }
+        assert_eq!(allotment.take_batch().map(|b| b.len()), Some(12));
+    }
+
+    #[test]
+    fn a_slot_started_before_the_cut_arrived_is_never_given_away() {
+        let mut allotment = opened_twelve(true);
+        allotment.progressed(0, progress(0, 4, 0));
+        allotment.progressed(2, progress(0, 1, 1)); // an old report: it is faster
+        assert_eq!(allotment.take_over(), TakenOver::Cut);
+        assert_eq!(episodes(&allotment), vec![4, 4, 2]);
+        // By the time the cut arrived it had started all four.
+        allotment.progressed(2, progress(1, 4, 1));
+        assert_eq!(allotment.take_over(), TakenOver::Moved(0));
+        assert_eq!(episodes(&allotment), vec![4, 4, 4]);
+        for slot in 0..4 {
+            allotment
+                .admit(ticket(9, 0, slot), episode(2, u64::from(slot), 0))
+                .expect("all of worker 2's slots are still its own");
+        }
+    }
+
+    #[test]
+    fn nothing_moves_when_switched_off_or_without_word_from_a_worker() {
+        let mut off = opened_twelve(false);
+        off.progressed(0, progress(0, 4, 0));
+        off.progressed(2, progress(0, 0, 1));
+        assert_eq!(off.take_over(), TakenOver::Nothing);
+        // Worker 2 never says how far it got (a joined host's, over the bridge): nobody
+        // takes its slots, since it could never confirm a cut.
+        let mut silent = opened_twelve(true);
+        silent.progressed(0, progress(0, 4, 0));
+        let unknown = Progress {
+            epoch: 0,
+            ..progress(0, 0, 0)
+        };
+        silent.progressed(2, unknown);
+        silent.progressed(1, progress(0, 4, 1));
+        assert_eq!(silent.take_over(), TakenOver::Nothing);
+        // An idle worker starts its own unstarted slot at once: two idle workers never
+        // pass a slot back and forth.
+        let mut idle = opened_twelve(true);
+        idle.progressed(0, progress(0, 4, 0));
+        idle.progressed(1, progress(0, 3, 0));
+        assert_eq!(idle.take_over(), TakenOver::Nothing);
+    }
+
+    #[test]
+    fn slots_just_given_to_a_worker_are_not_taken_before_it_has_seen_them() {
+        let mut allotment = opened_twelve(true);
+        allotment.progressed(0, progress(0, 4, 0));
+        allotment.progressed(1, progress(0, 4, 1));
+        allotment.progressed(2, progress(0, 2, 1));
+        assert_eq!(allotment.take_over(), TakenOver::Cut);
+        allotment.progressed(2, progress(1, 2, 1));
+        assert_eq!(allotment.take_over(), TakenOver::Moved(1));
+        assert_eq!(episodes(&allotment), vec![5, 4, 3]);
+        // Worker 2 has started all of what it kept (running its last) and worker 0's
+        // report still says 4 of 4: worker 0 is not a victim until it reports its share
+        // of 5, and then it is busy with the slot it got.
+        allotment.progressed(2, progress(1, 3, 1));
+        assert_eq!(allotment.take_over(), TakenOver::Nothing);
+        allotment.progressed(0, progress(1, 5, 1));
+        assert_eq!(allotment.take_over(), TakenOver::Nothing);
+    }
+
+    #[test]
+    fn a_cut_workers_replacement_calls_the_move_off_and_owes_the_whole_share() {
+        let mut allotment = opened_twelve(true);
+        allotment.progressed(0, progress(0, 4, 0));
+        allotment.progressed(2, progress(0, 1, 1));
+        assert_eq!(allotment.take_over(), TakenOver::Cut);
+        allotment
+            .admit(ticket(9, 0, 0), episode(2, 0, 0))
+            .expect("fits");
+        assert_eq!(allotment.heard(2, 1), Heard::Reallotted(4));
+        assert_eq!(episodes(&allotment), vec![4, 4, 4]);
+        assert_eq!(allotment.shares().expect("open")[2].incarnation, 1);
+        // The dead one's answer comes too late to count.
+        allotment.progressed(2, progress(1, 1, 1));
+        assert_eq!(allotment.take_over(), TakenOver::Nothing);
+    }
+
+    #[test]
+    fn a_worker_that_left_has_its_share_written_off_and_shared_by_the_others() {
+        let mut allotment = opened_twelve(true);
+        allotment
+            .admit(ticket(9, 0, 0), episode(1, 0, 0))
+            .expect("fits");
+        assert_eq!(allotment.left(1, 7), Heard::Nothing, "not its incarnation");
+        assert_eq!(allotment.left(1, 0), Heard::Reallotted(4));
+        assert_eq!(episodes(&allotment), vec![6, 0, 6]);
+        assert!(allotment.admit(ticket(9, 0, 1), episode(1, 1, 0)).is_err());
+        for w in [0, 2] {
+            for slot in 0..6 {
+                allotment
+                    .admit(ticket(9, 0, slot), episode(w, u64::from(slot), 0))
+                    .expect("the others' grown shares");
+            }
+        }
+        assert_eq!(allotment.take_batch().map(|b| b.len()), Some(12));
+        // It gets no share until it is back; then the schedule's again.
+        assert_eq!(episodes_of(allotment.open(1)), vec![6, 0, 6]);
+        assert_eq!(allotment.heard(1, 1), Heard::Nothing);
+        assert_eq!(episodes_of(allotment.open(2)), vec![4, 4, 4]);
+    }
+
+    fn episodes_of(shares: Vec<Share>) -> Vec<u32> {
+        shares.iter().map(|s| s.episodes).collect()
     }
 }

@@ -27,7 +27,7 @@ use std::collections::{BTreeMap, HashSet, VecDeque};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use allotted::{Allotment, Heard};
+use allotted::{Allotment, Heard, Progress, TakenOver};
 use gprl_rl::algorithm::Batching;
 use gprl_rl::allotment::{Share, Ticket};
 use gprl_rl::driver::{self, Cadence, Ended, Transport, UpdateStats};
@@ -56,6 +56,9 @@ pub struct LearnerOptions {
     /// When to learn, evaluate, checkpoint and stop: the run's, as in-process.
     pub cadence: Cadence,
     pub deterministic: bool,
+    /// On-policy: a worker whose share of a version is done takes over unstarted slots of
+    /// a slower one (`docs/design.md` §3.2).
+    pub take_over_slots: bool,
     /// How long to poll for episodes before sleeping on the event service.
     pub spin: Duration,
     /// The counters of the checkpoint the learner was restored from (`None`: a fresh start).
@@ -106,6 +109,7 @@ struct Counts {
     refused: u64,
     duplicates: u64,
     written_off: u64,
+    moved: u64,
 }
 
 /// The (worker, index) of the latest episodes, to catch one arriving twice. Bounded, so a
@@ -224,6 +228,7 @@ pub fn learn<L: Learner>(
             epoch,
             options.workers,
             batching.episodes_per_update,
+            options.take_over_slots,
         ))
     } else {
         Queue::Arrival(VecDeque::new(), batching.episodes_per_update)
@@ -275,6 +280,18 @@ pub fn learn<L: Learner>(
     });
     service.report(&last, ReportKind::Closing, None)?;
     Ok(last)
+}
+
+/// What a worker's report says of the allotment it obeys.
+fn progress_of(report: &WorkerReport) -> Progress {
+    Progress {
+        incarnation: report.incarnation,
+        epoch: report.allotment_epoch,
+        version: report.allotment_version,
+        revision: report.share_revision,
+        started: report.started,
+        running: report.running,
+    }
 }
 
 /// The learner's ports and what it knows of the episodes that arrived: the driver's
@@ -372,7 +389,8 @@ impl<F> Service<'_, F> {
     }
 
     /// Read the workers' reports: a worker heard as a new incarnation takes over its
-    /// predecessor's unfinished share. The allotment is published again when it changed
+    /// predecessor's unfinished share, and one whose share is done takes over unstarted
+    /// slots of a slower one. The allotment is published again when it changed
     /// (`reallotted`: already, for a refused episode's slot).
     fn hear_workers(&mut self, mut reallotted: bool) -> Result<(), LearnerError> {
         while let Some(arrival) = self.worker_reports.receive()? {
@@ -384,11 +402,35 @@ impl<F> Service<'_, F> {
             };
             // After the target the open allotment is never learned from: nothing to redo.
             if let (Queue::Allotted(allotment), Some(_)) = (&mut self.queue, &self.finished) {
-                if let Heard::Reallotted(episodes) =
-                    allotment.heard(report.worker, report.incarnation)
-                {
-                    self.counts.written_off += u64::from(episodes);
-                    reallotted = true;
+                let mut heard = vec![allotment.heard(report.worker, report.incarnation)];
+                if report.closing != 0 {
+                    // Stopped before the target: a worker whose host left the run (the
+                    // bridge says so for it), or one whose pair is being replaced. Its
+                    // share goes to the others rather than wait for a replacement.
+                    heard.push(allotment.left(report.worker, report.incarnation));
+                } else {
+                    allotment.progressed(report.worker, progress_of(&report));
+                }
+                for written_off in heard {
+                    if let Heard::Reallotted(episodes) = written_off {
+                        self.counts.written_off += u64::from(episodes);
+                        reallotted = true;
+                    }
+                }
+            }
+        }
+        if let (Queue::Allotted(allotment), Some(_)) = (&mut self.queue, &self.finished) {
+            loop {
+                match allotment.take_over() {
+                    TakenOver::Nothing => break,
+                    TakenOver::Cut => {
+                        reallotted = true;
+                        break;
+                    }
+                    TakenOver::Moved(slots) => {
+                        self.counts.moved += u64::from(slots);
+                        reallotted = true;
+                    }
                 }
             }
         }
@@ -449,6 +491,7 @@ impl<F> Service<'_, F> {
             refused: counts.refused,
             duplicates: counts.duplicates,
             written_off: counts.written_off,
+            moved: counts.moved,
             wall_s: self.started.elapsed().as_secs_f64(),
             kind,
             ..LearnerReport::default()

@@ -2,7 +2,9 @@
 //! environments and publishes every complete episode as one zero-copy sample.
 //!
 //! The loop, one simulator request per turn:
-//! 1. take the newest snapshot, if the learner published one;
+//! 1. take the newest snapshot, if the learner published one: its allotment at once, its
+//!    policy decoded only when an episode is about to start (a worker that starts an
+//!    episode every few updates decodes one snapshot in a few, not every one);
 //! 2. start the episodes that may start: at once (off-policy learners), as many as the
 //!    snapshot's allotment gives this worker incarnation (on-policy learners: the batch of
 //!    a version is exactly the episodes started with it, `docs/design.md` §3.2), or in
@@ -149,8 +151,9 @@ struct Policy<S> {
 }
 
 impl<S> Policy<S> {
-    /// The episodes this worker incarnation may start with this policy (`None`: no limit).
-    fn share(&self, options: &WorkerOptions) -> Option<u32> {
+    /// This worker incarnation's share of the policy's allotment (`None`: no allotment, no
+    /// limit; a share of 0 episodes when the allotment gives it none).
+    fn share(&self, options: &WorkerOptions) -> Option<Share> {
         if self.shares.is_empty() {
             return None;
         }
@@ -158,8 +161,100 @@ impl<S> Policy<S> {
         Some(
             share
                 .filter(|s| s.incarnation == options.incarnation)
-                .map_or(0, |s| s.episodes),
+                .unwrap_or_default(),
         )
+    }
+}
+
+/// The newest snapshot sample not decoded yet: its header, its encoding and its
+/// allotment.
+struct Pending {
+    header: SnapshotHeader,
+    bytes: Vec<u8>,
+    shares: Vec<Share>,
+}
+
+/// The policy episodes start with, and a newer snapshot waiting to be decoded.
+struct Held<S> {
+    policy: Policy<S>,
+    pending: Option<Pending>,
+}
+
+impl<S> Held<S> {
+    /// Take the newest sample: the same allotment published again (a share changed) is
+    /// obeyed at once, with the policy already decoded; a new version waits, undecoded.
+    fn take(&mut self, newest: Pending) {
+        let policy = &mut self.policy;
+        if (newest.header.epoch, newest.header.version) == (policy.epoch, policy.version) {
+            policy.shares = newest.shares;
+            self.pending = None;
+        } else {
+            self.pending = Some(newest);
+        }
+    }
+
+    /// The newest version the learner published (decoded or not).
+    fn newest_version(&self) -> u64 {
+        self.pending
+            .as_ref()
+            .map_or(self.policy.version, |p| p.header.version)
+    }
+}
+
+impl<S> Held<S> {
+    /// Decode the waiting snapshot and act with it from now on; one that does not decode
+    /// or does not fit `shapes` is refused, and the worker keeps the policy it has.
+    fn decode<L: Learner<Snapshot = S>>(&mut self, shapes: Shapes) {
+        let Some(pending) = self.pending.take() else {
+            return;
+        };
+        match decode_policy::<L>(&pending.bytes, shapes) {
+            Ok(snapshot) => {
+                self.policy = Policy {
+                    version: pending.header.version,
+                    snapshot,
+                    epoch: pending.header.epoch,
+                    shares: pending.shares,
+                }
+            }
+            Err(err) => eprintln!(
+                "worker: refused snapshot version {}: {err}",
+                pending.header.version
+            ),
+        }
+    }
+}
+
+/// What a worker's report says of the allotment it obeys (all 0 without one).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+struct Standing {
+    epoch: u64,
+    version: u64,
+    share: Share,
+    started: u32,
+    running: u32,
+}
+
+impl Standing {
+    fn of<S, A>(
+        policy: &Policy<S>,
+        serving: &Serving,
+        slots: &[Slot<A>],
+        options: &WorkerOptions,
+    ) -> Self {
+        let Some(share) = policy.share(options) else {
+            return Self::default();
+        };
+        Self {
+            epoch: policy.epoch,
+            version: policy.version,
+            share,
+            started: serving.started,
+            running: slots
+                .iter()
+                .filter(|s| matches!(s, Slot::Running(_)))
+                .count() as u32,
+        }
     }
 }
 
@@ -197,15 +292,24 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
     let episodes = episode_channel.sender(options.longest_episode_values())?;
     let snapshots = Channel::open(&node, names.snapshots()?)?.receiver()?;
     let reports = Channel::open(&node, names.worker_reports()?)?.sender(1)?;
+    let mut reporter = Reporter {
+        reports: &reports,
+        options: &options,
+        said: Standing::default(),
+    };
     let mut stats = WorkerStats::default();
     // Hello: the launcher reaches this sender's reports only once it has looked while the
     // worker lives (docs/design.md §7.4), so it waits for this one before it stops us.
-    publish_report(&reports, &options, &stats, 0, false)?;
+    reporter.report(&stats, 0, Standing::default(), false)?;
 
     // Handshake: the first snapshot proves the learner listens for episodes (it subscribes
     // before it publishes), and a subscriber on the request line proves the simulator is up.
-    let Some(mut policy) = wait_for_snapshot::<L>(&node, &snapshots, &reports, &options)? else {
+    let Some(policy) = wait_for_snapshot::<L>(&node, &snapshots, &mut reporter, &options)? else {
         return Ok(stats);
+    };
+    let mut held = Held {
+        policy,
+        pending: None,
     };
     while requests_channel.receivers() == 0 {
         if run::stop_requested(&node) {
@@ -218,17 +322,28 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
     let mut sequence = 0u64;
     let mut serving = Serving::default();
     'turns: loop {
-        if let Some(newer) = latest_snapshot::<L>(&snapshots, options.shapes())? {
-            policy = newer;
+        if let Some(newest) = newest_snapshot(&snapshots)? {
+            held.take(newest);
         }
-        serving.follow(&policy);
-        start_episodes::<L>(&mut slots, &policy, &mut serving, &options)?;
+        // Decoded only now that an episode may start with it.
+        if held.pending.is_some() && slots.iter().any(|s| matches!(s, Slot::Waiting(_))) {
+            held.decode::<L>(options.shapes());
+        }
+        let policy = &held.policy;
+        serving.follow(policy);
+        start_episodes::<L>(&mut slots, policy, &mut serving, &options)?;
+        // Under an allotment the learner hears at once what was started and which
+        // revision of the share is obeyed: it moves slots by that (docs/design.md §3.2).
+        let standing = Standing::of(policy, &serving, &slots, &options);
+        if standing != reporter.said {
+            reporter.report(&stats, in_flight(&slots), standing, false)?;
+        }
         let any_running = slots.iter().any(|s| matches!(s, Slot::Running(_)));
         if !any_running && sequence > 0 {
             // Every episode waits for a version not published yet: this worker's share
             // is done, or the schedule's version is still to come. Say we are alive
             // (a restarted learner needs every worker's incarnation before it allots).
-            publish_report(&reports, &options, &stats, in_flight(&slots), false)?;
+            reporter.report(&stats, in_flight(&slots), standing, false)?;
             snapshots.wait(options.spin, BLOCK)?;
             if run::stop_requested(&node) {
                 break;
@@ -258,9 +373,9 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
         let env_reports = layout.reports(response.items());
         for (env, (slot, report)) in slots.iter_mut().zip(env_reports).enumerate() {
             if let Some((finished, ticket)) = fold_report(slot, report, &options, env)? {
-                if finished.policy_version > policy.version {
+                if finished.policy_version > held.newest_version() {
                     stats.discarded += 1;
-                    publish_report(&reports, &options, &stats, running, false)?;
+                    reporter.report(&stats, running, standing, false)?;
                     continue;
                 }
                 let delivered = deliver_episode(
@@ -278,7 +393,7 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
                 }
                 stats.env_steps += finished.len() as u64;
                 stats.published += 1;
-                publish_report(&reports, &options, &stats, running, false)?;
+                reporter.report(&stats, running, standing, false)?;
             }
         }
         sequence += 1;
@@ -287,7 +402,8 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
             break;
         }
     }
-    publish_report(&reports, &options, &stats, in_flight(&slots), true)?;
+    let standing = reporter.said;
+    reporter.report(&stats, in_flight(&slots), standing, true)?;
     Ok(stats)
 }
 
@@ -322,58 +438,63 @@ fn deliver_episode(
     }
 }
 
-/// Block until the first snapshot arrives (`None` when a stop request comes first),
-/// saying hello every [`BLOCK`] meanwhile.
+/// Block until the first snapshot arrives and decodes (`None` when a stop request comes
+/// first), saying hello every [`BLOCK`] meanwhile.
 fn wait_for_snapshot<L: Learner>(
     node: &RunNode,
     snapshots: &Receiver<u8, SnapshotHeader>,
-    reports: &Sender<WorkerReport, ReportHeader>,
+    reporter: &mut Reporter<'_>,
     options: &WorkerOptions,
 ) -> Result<Option<Policy<L::Snapshot>>, WorkerError> {
     loop {
-        if let Some(policy) = latest_snapshot::<L>(snapshots, options.shapes())? {
-            return Ok(Some(policy));
+        if let Some(newest) = newest_snapshot(snapshots)? {
+            let version = newest.header.version;
+            match decode_policy::<L>(&newest.bytes, options.shapes()) {
+                Ok(snapshot) => {
+                    return Ok(Some(Policy {
+                        version,
+                        snapshot,
+                        epoch: newest.header.epoch,
+                        shares: newest.shares,
+                    }))
+                }
+                Err(err) => eprintln!("worker: refused snapshot version {version}: {err}"),
+            }
         }
         snapshots.wait(Duration::ZERO, BLOCK)?;
-        publish_report(reports, options, &WorkerStats::default(), 0, false)?;
+        reporter.report(&WorkerStats::default(), 0, Standing::default(), false)?;
         if run::stop_requested(node) {
             return Ok(None);
         }
     }
 }
 
-/// The newest snapshot waiting in the buffer, decoded and checked, if any: one that does
-/// not decode or does not fit `shapes` is refused, and the worker acts on the last good one.
-fn latest_snapshot<L: Learner>(
+/// The newest snapshot sample waiting in the buffer, if any, with its lengths checked
+/// (one whose lengths disagree with its header is refused); not decoded.
+fn newest_snapshot(
     snapshots: &Receiver<u8, SnapshotHeader>,
-    shapes: Shapes,
-) -> Result<Option<Policy<L::Snapshot>>, WorkerError> {
+) -> Result<Option<Pending>, WorkerError> {
     let mut newest = None;
     while let Some(arrival) = snapshots.receive()? {
         match arrival {
             Ok(sample) => {
                 let header = *sample.header();
-                let version = header.version;
-                let Some((bytes, shares)) = split_snapshot_sample(&header, sample.items()) else {
-                    eprintln!(
-                        "worker: refused snapshot version {version}: {} bytes, its header says \
-                         {} and {} shares",
-                        sample.items().len(),
-                        header.len,
-                        header.shares
-                    );
-                    continue;
-                };
-                match decode_policy::<L>(bytes, shapes) {
-                    Ok(snapshot) => {
-                        newest = Some(Policy {
-                            version,
-                            snapshot,
-                            epoch: header.epoch,
+                match split_snapshot_sample(&header, sample.items()) {
+                    Some((bytes, shares)) => {
+                        newest = Some(Pending {
+                            header,
+                            bytes: bytes.to_vec(),
                             shares,
                         })
                     }
-                    Err(err) => eprintln!("worker: refused snapshot version {version}: {err}"),
+                    None => eprintln!(
+                        "worker: refused snapshot version {}: {} bytes, its header says {} and \
+                         {} shares",
+                        header.version,
+                        sample.items().len(),
+                        header.len,
+                        header.shares
+                    ),
                 }
             }
             Err(refused) => eprintln!(
@@ -393,7 +514,12 @@ fn start_episodes<L: Learner>(
     serving: &mut Serving,
     options: &WorkerOptions,
 ) -> Result<(), WorkerError> {
-    let share = policy.share(options);
+    let share = policy.share(options).map(|s| s.episodes);
+    // Most turns start nothing: look before gathering the waiting slots.
+    let may_start = share.is_none_or(|share| serving.started < share);
+    if !may_start || !slots.iter().any(|s| matches!(s, Slot::Waiting(_))) {
+        return Ok(());
+    }
     // Lowest index first: a share is then the worker's next episodes in the order the
     // simulator numbered them, the ones the schedule gives the version, however many
     // environments finished in whatever order (docs/design.md §3.2).
@@ -574,27 +700,44 @@ fn publish_episode(
     Ok(reached)
 }
 
-fn publish_report(
-    reports: &Sender<WorkerReport, ReportHeader>,
-    options: &WorkerOptions,
-    stats: &WorkerStats,
-    in_flight: u64,
-    closing: bool,
-) -> Result<(), WorkerError> {
-    let report = WorkerReport {
-        worker: options.worker,
-        closing: u8::from(closing),
-        published: stats.published,
-        env_steps: stats.env_steps,
-        discarded: stats.discarded,
-        in_flight,
-        incarnation: options.incarnation,
-    };
-    let header = ReportHeader {
-        run_id: options.run.0,
-    };
-    reports.send_copy(header, &[report])?;
-    Ok(())
+/// The worker's report line, and the standing it reported last.
+struct Reporter<'a> {
+    reports: &'a Sender<WorkerReport, ReportHeader>,
+    options: &'a WorkerOptions,
+    said: Standing,
+}
+
+impl Reporter<'_> {
+    fn report(
+        &mut self,
+        stats: &WorkerStats,
+        in_flight: u64,
+        standing: Standing,
+        closing: bool,
+    ) -> Result<(), WorkerError> {
+        let options = self.options;
+        let report = WorkerReport {
+            worker: options.worker,
+            closing: u8::from(closing),
+            published: stats.published,
+            env_steps: stats.env_steps,
+            discarded: stats.discarded,
+            in_flight,
+            incarnation: options.incarnation,
+            allotment_epoch: standing.epoch,
+            allotment_version: standing.version,
+            share: standing.share.episodes,
+            share_revision: standing.share.revision,
+            started: standing.started,
+            running: standing.running,
+        };
+        let header = ReportHeader {
+            run_id: options.run.0,
+        };
+        self.reports.send_copy(header, &[report])?;
+        self.said = standing;
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -757,21 +900,19 @@ mod tests {
             shares[3] = Share {
                 incarnation,
                 episodes: 2,
+                revision: 0,
             };
             shares
         };
+        let episodes = |policy: Policy<()>| policy.share(&mine).map(|s| s.episodes);
         assert_eq!(
-            policy(1, 0, vec![]).share(&mine),
+            episodes(policy(1, 0, vec![])),
             None,
             "no allotment: no limit"
         );
-        assert_eq!(policy(1, 0, shares(0)).share(&mine), Some(2));
-        assert_eq!(
-            policy(1, 0, shares(1)).share(&mine),
-            Some(0),
-            "a successor's"
-        );
-        assert_eq!(policy(1, 0, shares(0)[..2].to_vec()).share(&mine), Some(0));
+        assert_eq!(episodes(policy(1, 0, shares(0))), Some(2));
+        assert_eq!(episodes(policy(1, 0, shares(1))), Some(0), "a successor's");
+        assert_eq!(episodes(policy(1, 0, shares(0)[..2].to_vec())), Some(0));
 
         let mut serving = Serving::default();
         serving.follow(&policy(1, 5, shares(0)));

@@ -17,6 +17,10 @@ pub struct Share {
     pub incarnation: u64,
     /// Episodes it starts with the version.
     pub episodes: u32,
+    /// How often the learner changed this share since it allotted the version (0 at
+    /// first): a worker reports the revision it obeys, so the learner knows when a cut
+    /// share has reached its worker before it gives the cut slots to another.
+    pub revision: u32,
 }
 
 /// How many of version `version`'s E episodes each of W workers collects: the counts of

@@ -181,8 +181,8 @@ pub fn snapshot_capacity<L: Learner>(learner: &L) -> Result<usize, WireError> {
 }
 
 /// Bytes of one allotment entry behind a snapshot's encoding: the share's worker
-/// incarnation (u64) and its episodes (u32), little-endian.
-pub const SHARE_BYTES: usize = 12;
+/// incarnation (u64), its episodes (u32) and its revision (u32), little-endian.
+pub const SHARE_BYTES: usize = 16;
 
 /// The bytes an allotment for `workers` workers adds to a snapshot sample.
 pub fn allotment_bytes(workers: u32) -> usize {
@@ -196,6 +196,7 @@ pub fn snapshot_sample(snapshot: &[u8], shares: &[Share]) -> Vec<u8> {
     for share in shares {
         bytes.extend_from_slice(&share.incarnation.to_le_bytes());
         bytes.extend_from_slice(&share.episodes.to_le_bytes());
+        bytes.extend_from_slice(&share.revision.to_le_bytes());
     }
     bytes
 }
@@ -215,10 +216,12 @@ pub fn split_snapshot_sample<'a>(
     let shares = allotment
         .chunks_exact(SHARE_BYTES)
         .map(|entry| {
-            let (incarnation, episodes) = entry.split_at(8);
+            let (incarnation, counts) = entry.split_at(8);
+            let (episodes, revision) = counts.split_at(4);
             Share {
                 incarnation: u64::from_le_bytes(incarnation.try_into().unwrap_or_default()),
                 episodes: u32::from_le_bytes(episodes.try_into().unwrap_or_default()),
+                revision: u32::from_le_bytes(revision.try_into().unwrap_or_default()),
             }
         })
         .collect();
@@ -398,10 +401,12 @@ mod tests {
             Share {
                 incarnation: 0,
                 episodes: 2,
+                revision: 0,
             },
             Share {
                 incarnation: 1 << 40,
                 episodes: u32::MAX,
+                revision: 7,
             },
         ];
         let bytes = snapshot_sample(b"policy", &shares);

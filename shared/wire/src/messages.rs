@@ -141,6 +141,9 @@ pub struct LearnerReport {
     /// Allotted episodes of a replaced worker incarnation's unfinished share, written off
     /// (arrived or not) so its replacement collects the share again.
     pub written_off: u64,
+    /// Allotted slots the learner took from a slow worker before it started them and gave
+    /// to one whose share was done.
+    pub moved: u64,
     /// Seconds since the learner started.
     pub wall_s: f64,
     pub kind: ReportKind,
@@ -220,6 +223,20 @@ pub struct WorkerReport {
     /// Which start of the worker this is (0 first, 1 for its first replacement, …): the
     /// learner hears of a replacement from its reports.
     pub incarnation: u64,
+    /// Under an allotment (on-policy runs), the one this worker obeys and what it started
+    /// with it, so the learner can give a slow worker's unstarted slots to one whose
+    /// share is done (`docs/design.md` §3.2): the allotment's learner epoch (0: none, or
+    /// not known — the bridge does not carry these fields, so a joined host's workers
+    /// neither give nor take slots) and version, …
+    pub allotment_epoch: u64,
+    pub allotment_version: u64,
+    /// … this worker's share in it and that share's revision, …
+    pub share: u32,
+    pub share_revision: u32,
+    /// … the episodes it started with it (at most the share it held then) and how many of
+    /// its episodes are running now.
+    pub started: u32,
+    pub running: u32,
 }
 
 impl Header for EpisodeHeader {
