@@ -361,6 +361,23 @@ fn wait_for_hosts(out: &Path, limit: Duration, what: &str, check: impl Fn(&[Valu
     }
 }
 
+/// Once the learner host (output `out`) has received episodes from its first joined host,
+/// `host`, kill that host whole and wait until the learner host sees it gone.
+fn kill_the_first_host_once_it_forwards(out: &Path, host: &mut Joined) {
+    wait_for_hosts(out, Duration::from_secs(60), "host 1 forwarding", |hosts| {
+        hosts.first().is_some_and(|h| count(h, "received") > 0)
+    });
+    let run = host.local_run().expect("the host's domain");
+    kill_host(&mut host.child, run);
+    wait_for_hosts(out, Duration::from_secs(15), "host 1 gone", |hosts| {
+        hosts
+            .first()
+            .is_some_and(|h| h["alive"] == Value::Bool(false))
+    });
+    // What the killed host left cannot be removed by itself; its domain is its own.
+    assert!(gprl_wire::run::clean_dead_run(run).expect("clean the dead host"));
+}
+
 const LONG_CAR: &str = "[run]\nenv = \"mountain-car\"\nalgorithm = \"tabular-q\"\nseed = 5\n\
                         [evaluation]\nepisodes = 2\n";
 
@@ -385,21 +402,7 @@ fn a_killed_rollout_host_is_counted_and_a_new_one_takes_its_place() {
     );
     learner.run_id(Duration::from_secs(30));
     let mut first = Joined::start(&endpoint, &scratch.path("first"), &["--workers", "1"]);
-    wait_for_hosts(
-        &out,
-        Duration::from_secs(60),
-        "host 1 forwarding",
-        |hosts| hosts.first().is_some_and(|h| count(h, "received") > 0),
-    );
-    let first_run = first.local_run().expect("the first host's domain");
-    kill_host(&mut first.child, first_run);
-    wait_for_hosts(&out, Duration::from_secs(15), "host 1 gone", |hosts| {
-        hosts
-            .first()
-            .is_some_and(|h| h["alive"] == Value::Bool(false))
-    });
-    // What the killed host left cannot be removed by itself; its domain is its own.
-    assert!(gprl_wire::run::clean_dead_run(first_run).expect("clean the dead host"));
+    kill_the_first_host_once_it_forwards(&out, &mut first);
     let second = Joined::start(&endpoint, &scratch.path("second"), &["--workers", "1"]);
     let second_run = {
         let deadline = Instant::now() + Duration::from_secs(30);
@@ -469,15 +472,7 @@ fn an_on_policy_run_goes_on_when_a_rollout_host_dies_and_never_comes_back() {
     );
     learner.run_id(Duration::from_secs(30));
     let mut host = Joined::start(&endpoint, &scratch.path("host"), &["--workers", "1"]);
-    wait_for_hosts(
-        &out,
-        Duration::from_secs(60),
-        "the host forwarding",
-        |hosts| hosts.first().is_some_and(|h| count(h, "received") > 0),
-    );
-    let host_run = host.local_run().expect("the host's domain");
-    kill_host(&mut host.child, host_run);
-    assert!(gprl_wire::run::clean_dead_run(host_run).expect("clean the dead host"));
+    kill_the_first_host_once_it_forwards(&out, &mut host);
     // Nobody rejoins: the shares of the gone worker are written off and the local worker
     // collects the rest of the run's batches.
     let (status, stderr) = learner.finish(Duration::from_secs(120));

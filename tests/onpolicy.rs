@@ -28,26 +28,11 @@ const SLOW_WORKER: &str = "[run]\nenv = \"pole\"\nalgorithm = \"reinforce\"\nsee
 #[test]
 fn a_slow_worker_still_collects_its_share_of_every_update_and_nothing_is_stale() {
     let scratch = Scratch::new("onpolicy-slow");
-    let preset = scratch.preset("slow", SLOW_WORKER);
     let out = scratch.path("run");
-    let launch = Launch::start(&preset, &out, &[]);
-    let run = launch.run_id(WAIT);
-    let (status, stderr) = launch.finish(WAIT);
-    assert!(status.success(), "the run failed: {status}\n{stderr}");
-    let summary = summary(&out);
-    assert_eq!(count(&summary, "gradient_steps"), 8, "{summary}");
-    assert_eq!(count(&summary, "episodes"), 8 * 6, "{summary}");
     // Taking the first 6 to arrive would have left nearly all of worker 2's episodes
     // stale; with the allotment every published episode belongs to a batch.
-    assert_eq!(count(&summary, "stale_episodes"), 0, "{summary}");
-    assert_eq!(count(&summary, "written_off_episodes"), 0, "{summary}");
+    let (summary, run) = run_every_episode_learned(&scratch, SLOW_WORKER, &out, 8, 6);
     assert_eq!(count(&summary, "moved_slots"), 0, "{summary}");
-    assert_eq!(
-        count(&summary, "episodes_published"),
-        count(&summary, "episodes_received"),
-        "{summary}"
-    );
-    assert_eq!(count(&summary, "lost_episodes"), 0, "{summary}");
     let by_worker = published_by_worker(&summary);
     // Each worker published its share of the 8 updates (2 each) and at most the share of
     // the version published with the target (collected, not learned from): nothing was
@@ -60,6 +45,40 @@ fn a_slow_worker_still_collects_its_share_of_every_update_and_nothing_is_stale()
         );
     }
     assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
+}
+
+/// Run `preset_text` to the end into `out`; assert that it made `steps` updates of
+/// `episodes` each and that every episode it started entered its batch: none stale, lost,
+/// twice or written off. Returns the summary and the run's id.
+fn run_every_episode_learned(
+    scratch: &Scratch,
+    preset_text: &str,
+    out: &std::path::Path,
+    steps: u64,
+    episodes: u64,
+) -> (serde_json::Value, gprl_wire::RunId) {
+    let preset = scratch.preset("preset", preset_text);
+    let launch = Launch::start(&preset, out, &[]);
+    let run = launch.run_id(WAIT);
+    let (status, stderr) = launch.finish(WAIT);
+    assert!(status.success(), "the run failed: {status}\n{stderr}");
+    let summary = summary(out);
+    assert_eq!(count(&summary, "gradient_steps"), steps, "{summary}");
+    assert_eq!(count(&summary, "episodes"), steps * episodes, "{summary}");
+    for key in [
+        "stale_episodes",
+        "written_off_episodes",
+        "duplicate_episodes",
+        "lost_episodes",
+    ] {
+        assert_eq!(count(&summary, key), 0, "{key}: {summary}");
+    }
+    assert_eq!(
+        count(&summary, "episodes_published"),
+        count(&summary, "episodes_received"),
+        "{summary}"
+    );
+    (summary, run)
 }
 
 fn published_by_worker(summary: &serde_json::Value) -> Vec<u64> {
@@ -101,25 +120,8 @@ const TAKEN_OVER: &str = "[run]\nenv = \"pole\"\nalgorithm = \"reinforce\"\nseed
 #[test]
 fn the_others_take_over_a_slow_workers_unstarted_slots_and_every_batch_is_whole() {
     let scratch = Scratch::new("onpolicy-take-over");
-    let preset = scratch.preset("take-over", TAKEN_OVER);
     let out = scratch.path("run");
-    let launch = Launch::start(&preset, &out, &[]);
-    let run = launch.run_id(WAIT);
-    let (status, stderr) = launch.finish(WAIT);
-    assert!(status.success(), "the run failed: {status}\n{stderr}");
-    let summary = summary(&out);
-    assert_eq!(count(&summary, "gradient_steps"), 6, "{summary}");
-    assert_eq!(count(&summary, "episodes"), 6 * 12, "{summary}");
-    // Every started episode entered its batch: none stale, lost, twice or written off.
-    assert_eq!(count(&summary, "stale_episodes"), 0, "{summary}");
-    assert_eq!(count(&summary, "written_off_episodes"), 0, "{summary}");
-    assert_eq!(count(&summary, "duplicate_episodes"), 0, "{summary}");
-    assert_eq!(count(&summary, "lost_episodes"), 0, "{summary}");
-    assert_eq!(
-        count(&summary, "episodes_published"),
-        count(&summary, "episodes_received"),
-        "{summary}"
-    );
+    let (summary, run) = run_every_episode_learned(&scratch, TAKEN_OVER, &out, 6, 12);
     let moved = count(&summary, "moved_slots");
     assert!(moved > 0, "no slot moved: {summary}");
     let by_update = moved_by_update(&out);
