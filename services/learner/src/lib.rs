@@ -10,7 +10,9 @@
 //!   Off-policy learners take the first E to arrive, from any workers. On-policy ones
 //!   allot the E episodes of each version to the workers as they publish it (`allotted.rs`):
 //!   the batch is exactly the episodes started with the version, whatever order they
-//!   finish in; an episode outside the allotment is counted as stale.
+//!   finish in; an episode outside the allotment is counted as stale. A worker whose
+//!   share is done takes over a slower one's unstarted slots (cut first, moved once the
+//!   slower one confirms the cut), so a slow share holds a version back less.
 //! - In deterministic mode it consumes episodes in the [`Schedule`]'s order, holding
 //!   early arrivals back, so it learns exactly what `inprocess::train` learns.
 //! - It reports progress to the launcher after every update, a `Finished` report with the
