@@ -372,6 +372,23 @@ fn wait_for_hosts(out: &Path, limit: Duration, what: &str, check: impl Fn(&[Valu
     }
 }
 
+/// Once the learner host (output `out`) has received episodes from its first joined host,
+/// `host`, kill that host whole and wait until the learner host sees it gone.
+fn kill_the_first_host_once_it_forwards(out: &Path, host: &mut Joined) {
+    wait_for_hosts(out, Duration::from_secs(60), "host 1 forwarding", |hosts| {
+        hosts.first().is_some_and(|h| count(h, "received") > 0)
+    });
+    let run = host.local_run().expect("the host's domain");
+    kill_host(&mut host.child, run);
+    wait_for_hosts(out, Duration::from_secs(15), "host 1 gone", |hosts| {
+        hosts
+            .first()
+            .is_some_and(|h| h["alive"] == Value::Bool(false))
+    });
+    // What the killed host left cannot be removed by itself; its domain is its own.
+    assert!(gprl_wire::run::clean_dead_run(run).expect("clean the dead host"));
+}
+
 const LONG_CAR: &str = "[run]\nenv = \"mountain-car\"\nalgorithm = \"tabular-q\"\nseed = 5\n\
                         [evaluation]\nepisodes = 2\n";
 
@@ -442,25 +459,16 @@ impl ListeningHost {
 fn a_killed_rollout_host_is_counted_and_a_new_one_takes_its_place() {
     // No local worker: the run waits while its one worker slot has no host.
     let listening = ListeningHost::start("bridge-host-killed", &["--episodes", "300"]);
-    let (mut first, first_run) = listening.join_and_cross("first");
-    kill_host(&mut first.child, first_run);
-    wait_for_hosts(
-        &listening.out,
-        Duration::from_secs(15),
-        "host 1 gone",
-        |hosts| {
-            hosts
-                .first()
-                .is_some_and(|h| h["alive"] == Value::Bool(false))
-        },
-    );
-    // What the killed host left cannot be removed by itself; its domain is its own.
-    assert!(gprl_wire::run::clean_dead_run(first_run).expect("clean the dead host"));
-    let second = Joined::start(
-        &listening.endpoint,
-        &listening.scratch.path("second"),
-        &["--workers", "1"],
-    );
+    let host = |name: &str| {
+        Joined::start(
+            &listening.endpoint,
+            &listening.scratch.path(name),
+            &["--workers", "1"],
+        )
+    };
+    let mut first = host("first");
+    kill_the_first_host_once_it_forwards(&listening.out, &mut first);
+    let second = host("second");
     let second_run = {
         let deadline = Instant::now() + Duration::from_secs(30);
         loop {
@@ -503,6 +511,51 @@ fn a_killed_rollout_host_is_counted_and_a_new_one_takes_its_place() {
         count(replacement, "published")
     );
     assert_eq!(count(&summary, "duplicate_episodes"), 0, "{summary}");
+}
+
+/// REINFORCE on the pole, E = 4: one local worker, one joined.
+const ON_POLICY_POLE: &str = "[run]\nenv = \"pole\"\nalgorithm = \"reinforce\"\nseed = 5\n\
+                              steps = 3000\n[evaluation]\nepisodes = 2\n";
+
+#[test]
+fn an_on_policy_run_goes_on_when_a_rollout_host_dies_and_never_comes_back() {
+    let scratch = Scratch::new("bridge-host-left");
+    let preset = scratch.preset("pole", ON_POLICY_POLE);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let out = scratch.path("learner");
+    let learner = Launch::start(
+        &preset,
+        &out,
+        &[
+            "--listen",
+            &endpoint,
+            "--workers",
+            "1",
+            "--remote-workers",
+            "1",
+        ],
+    );
+    learner.run_id(Duration::from_secs(30));
+    let mut host = Joined::start(&endpoint, &scratch.path("host"), &["--workers", "1"]);
+    kill_the_first_host_once_it_forwards(&out, &mut host);
+    // Nobody rejoins: the shares of the gone worker are written off and the local worker
+    // collects the rest of the run's batches.
+    let (status, stderr) = learner.finish(Duration::from_secs(120));
+    assert!(
+        status.success(),
+        "the learner host failed: {status}\n{stderr}"
+    );
+    let summary = summary(&out);
+    assert_eq!(count(&summary, "gradient_steps"), 3000, "{summary}");
+    assert_eq!(count(&summary, "episodes"), 3000 * 4, "{summary}");
+    assert_eq!(count(&summary, "duplicate_episodes"), 0, "{summary}");
+    let by_worker = summary["episodes_published_by_worker"]
+        .as_array()
+        .expect("per worker")
+        .iter()
+        .map(|v| v.as_u64().expect("a count"))
+        .collect::<Vec<u64>>();
+    assert!(by_worker[0] > by_worker[1], "{summary}");
 }
 
 #[test]
