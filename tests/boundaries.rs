@@ -747,11 +747,7 @@ fn a_service_stopped_with_sigstop_is_continued_and_stops_cleanly_with_the_run() 
             "{name}: {stderr}"
         );
         assert_stopped_with_checkpoint(&out, "SIGHUP");
-        assert_eq!(
-            processes_of_run(&run.to_string()),
-            Vec::<libc::pid_t>::new()
-        );
-        assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
+        assert_left_nothing(run);
     }
 }
 

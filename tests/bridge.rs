@@ -150,20 +150,6 @@ fn run_across_hosts_after(
     summary(&out)
 }
 
-/// Domain `run` has no file and no process left.
-fn assert_left_nothing(run: RunId) {
-    assert_eq!(
-        leftover_files(run),
-        Vec::<PathBuf>::new(),
-        "files of {run} left"
-    );
-    assert_eq!(
-        processes_of_run(&run.to_string()),
-        Vec::<libc::pid_t>::new(),
-        "processes of {run} left"
-    );
-}
-
 /// Every joined host's episodes arrived, once: published = forwarded = received; and the
 /// learner host's own workers, if it has any, added theirs.
 fn assert_every_episode_crossed(summary: &Value, workers: &[&[u64]], local_workers: bool) {

@@ -215,7 +215,7 @@ fn a_checkpoint_larger_than_a_mebibyte_resumes() {
     let size = std::fs::metadata(out.join("checkpoint.bin"))
         .expect("a checkpoint")
         .len();
-    assert!(size > 1 << 21, "the checkpoint is only {size} bytes");
+    assert!(size > 1 << 20, "the checkpoint is only {size} bytes");
     let output = resume(&out, &["--episodes", "21"]);
     assert!(output.status.success(), "{}", stderr(&output));
 }

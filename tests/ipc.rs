@@ -36,16 +36,7 @@ fn run_ok(preset: &str, out: &Path, args: &[&str]) -> Value {
     assert_eq!(count(&summary, "dropped_episodes"), 0, "{summary}");
     assert!(count(&summary, "episodes") <= count(&summary, "episodes_received"));
     if let Some(run) = run {
-        assert_eq!(
-            leftover_files(run),
-            Vec::<PathBuf>::new(),
-            "files of the run left behind"
-        );
-        assert_eq!(
-            processes_of_run(&run.to_string()),
-            Vec::<libc::pid_t>::new(),
-            "processes left"
-        );
+        assert_left_nothing(run);
     }
     summary
 }

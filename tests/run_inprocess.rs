@@ -54,10 +54,20 @@ fn a_run_leaves_config_metrics_summary_and_parameters() {
 
     let metrics = std::fs::read_to_string(out.join("metrics.csv")).expect("metrics.csv");
     let mut lines = metrics.lines();
-    assert!(lines
-        .next()
-        .expect("header")
-        .starts_with("step,episodes,env_steps,wall_s,mean_return,mean_steps,basis_size"));
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    assert_eq!(
+        header[..7],
+        [
+            "step",
+            "episodes",
+            "env_steps",
+            "wall_s",
+            "mean_return",
+            "mean_steps",
+            "basis_size"
+        ]
+    );
+    let column = |name: &str| header.iter().position(|h| *h == name).expect(name);
     let rows: Vec<Vec<&str>> = lines.map(|line| line.split(',').collect()).collect();
     assert_eq!(rows.len(), 12, "one row per episode for Q-learning");
     assert_eq!(rows[2][0], "3");
@@ -66,7 +76,10 @@ fn a_run_leaves_config_metrics_summary_and_parameters() {
     // In process, every episode is collected with the policy of the update before.
     for row in &rows {
         let step: u64 = row[0].parse().expect("step");
-        let versions = (row[9].parse::<u64>(), row[10].parse::<u64>());
+        let versions = (
+            row[column("oldest_policy_version")].parse::<u64>(),
+            row[column("newest_policy_version")].parse::<u64>(),
+        );
         assert_eq!(versions, (Ok(step - 1), Ok(step - 1)), "{row:?}");
     }
 

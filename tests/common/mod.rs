@@ -165,6 +165,20 @@ impl Drop for Launch {
     }
 }
 
+/// Domain `run` has no file and no process left.
+pub fn assert_left_nothing(run: RunId) {
+    assert_eq!(
+        gprl_wire::run::leftover_files(run),
+        Vec::<PathBuf>::new(),
+        "files of {run} left"
+    );
+    assert_eq!(
+        processes_of_run(&run.to_string()),
+        Vec::<libc::pid_t>::new(),
+        "processes of {run} left"
+    );
+}
+
 /// Live processes whose command line names the run (every service gets `--run-id ID`).
 pub fn processes_of_run(id: &str) -> Vec<libc::pid_t> {
     let Ok(entries) = std::fs::read_dir("/proc") else {
