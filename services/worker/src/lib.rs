@@ -199,28 +199,34 @@ impl<S> Held<S> {
             .as_ref()
             .map_or(self.policy.version, |p| p.header.version)
     }
+
+    /// Decode the waiting snapshot and act with it from now on; one that is refused
+    /// leaves the worker with the policy it has.
+    fn decode<L: Learner<Snapshot = S>>(&mut self, shapes: Shapes) {
+        if let Some(policy) = self.pending.take().and_then(|p| p.decode::<L>(shapes)) {
+            self.policy = policy;
+        }
+    }
 }
 
-impl<S> Held<S> {
-    /// Decode the waiting snapshot and act with it from now on; one that does not decode
-    /// or does not fit `shapes` is refused, and the worker keeps the policy it has.
-    fn decode<L: Learner<Snapshot = S>>(&mut self, shapes: Shapes) {
-        let Some(pending) = self.pending.take() else {
-            return;
-        };
-        match decode_policy::<L>(&pending.bytes, shapes) {
-            Ok(snapshot) => {
-                self.policy = Policy {
-                    version: pending.header.version,
-                    snapshot,
-                    epoch: pending.header.epoch,
-                    shares: pending.shares,
-                }
+impl Pending {
+    /// The policy this snapshot holds; `None` (said on stderr) when it does not decode or
+    /// does not fit `shapes`.
+    fn decode<L: Learner>(self, shapes: Shapes) -> Option<Policy<L::Snapshot>> {
+        match decode_policy::<L>(&self.bytes, shapes) {
+            Ok(snapshot) => Some(Policy {
+                version: self.header.version,
+                snapshot,
+                epoch: self.header.epoch,
+                shares: self.shares,
+            }),
+            Err(err) => {
+                eprintln!(
+                    "worker: refused snapshot version {}: {err}",
+                    self.header.version
+                );
+                None
             }
-            Err(err) => eprintln!(
-                "worker: refused snapshot version {}: {err}",
-                pending.header.version
-            ),
         }
     }
 }
@@ -447,19 +453,10 @@ fn wait_for_snapshot<L: Learner>(
     options: &WorkerOptions,
 ) -> Result<Option<Policy<L::Snapshot>>, WorkerError> {
     loop {
-        if let Some(newest) = newest_snapshot(snapshots)? {
-            let version = newest.header.version;
-            match decode_policy::<L>(&newest.bytes, options.shapes()) {
-                Ok(snapshot) => {
-                    return Ok(Some(Policy {
-                        version,
-                        snapshot,
-                        epoch: newest.header.epoch,
-                        shares: newest.shares,
-                    }))
-                }
-                Err(err) => eprintln!("worker: refused snapshot version {version}: {err}"),
-            }
+        if let Some(policy) =
+            newest_snapshot(snapshots)?.and_then(|p| p.decode::<L>(options.shapes()))
+        {
+            return Ok(Some(policy));
         }
         snapshots.wait(Duration::ZERO, BLOCK)?;
         reporter.report(&WorkerStats::default(), 0, Standing::default(), false)?;
