@@ -51,6 +51,13 @@ pub struct RunSettings {
     /// slots of a slower one (false: every worker collects exactly its share).
     #[serde(default = "yes")]
     pub take_over_slots: bool,
+    /// On-policy learners: how many versions an episode may lag behind the update it
+    /// enters (0 or 1). With 1 every snapshot also allots the next version's batch, and a
+    /// worker whose share is started goes on with it, with the policy it holds: it never
+    /// waits for the update; such an episode enters with capped importance weights
+    /// (`algorithm.policy.importance_cap`).
+    #[serde(default)]
+    pub policy_lag: u32,
     /// Checkpoint the learner every this many updates (0: only at the end of the run).
     #[serde(default = "ten")]
     pub checkpoint_every: u64,
@@ -446,6 +453,12 @@ fn validate(config: &RunConfig) -> Result<()> {
         return Err(bad_input(
             "run.envs_per_worker: at least 1 environment per worker",
         ));
+    }
+    if run.policy_lag > 1 {
+        return Err(bad_input(format!(
+            "run.policy_lag: 0 or 1 (an episode lags its update by at most one version), not {}",
+            run.policy_lag
+        )));
     }
     if config.evaluation.episodes == 0 {
         return Err(bad_input("evaluation.episodes: at least 1 episode"));

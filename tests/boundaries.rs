@@ -554,6 +554,7 @@ fn hostile_episodes(run: RunId) -> Vec<(&'static str, EpisodeHeader, Vec<f64>)> 
         terminated: 1,
         // No learner's ticket: the stray process knows no allotment.
         epoch: 0,
+        batch: 0,
         incarnation: 0,
         slot: 0,
     };

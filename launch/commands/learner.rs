@@ -46,6 +46,7 @@ pub fn run(args: LearnerArgs) -> Result<()> {
         cadence: config.cadence(),
         deterministic: config.run.deterministic,
         take_over_slots: config.run.take_over_slots,
+        policy_lag: config.run.policy_lag == 1,
         spin: args.service.spin(),
         resumed: None,
         checkpoints: Checkpoints {

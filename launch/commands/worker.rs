@@ -36,6 +36,7 @@ pub fn run(args: WorkerArgs) -> Result<()> {
         seed: config.run.seed,
         schedule: config.deterministic_schedule(),
         spin: args.service.spin(),
+        policy_lag: config.run.policy_lag == 1,
     };
     config.algorithm.visit(Work { options })?;
     Ok(())

@@ -13,13 +13,13 @@ use serde::{Deserialize, Serialize};
 use crate::BridgeError;
 
 /// The layout of the network messages; bumped when it changes.
-pub const NETWORK_FORMAT: u32 = 2;
+pub const NETWORK_FORMAT: u32 = 3;
 
 const EPISODE_TAG: u32 = 0x4550_4953; // "EPIS"
 const SNAPSHOT_TAG: u32 = 0x534e_4150; // "SNAP"
 
 /// Bytes in front of an episode's values: tag, format numbers and the header's fields.
-const EPISODE_HEADER_BYTES: usize = 101;
+const EPISODE_HEADER_BYTES: usize = 109;
 
 /// An episode's header fields and values, as one network message.
 pub fn encode_episode(header: &EpisodeHeader, values: &[f64]) -> Vec<u8> {
@@ -38,6 +38,7 @@ pub fn encode_episode(header: &EpisodeHeader, values: &[f64]) -> Vec<u8> {
         env_seed,
         terminated,
         epoch,
+        batch,
         incarnation,
         slot,
     } = *header;
@@ -56,6 +57,7 @@ pub fn encode_episode(header: &EpisodeHeader, values: &[f64]) -> Vec<u8> {
     put_u64(&mut out, env_seed);
     out.push(terminated);
     put_u64(&mut out, epoch);
+    put_u64(&mut out, batch);
     put_u64(&mut out, incarnation);
     put_u32(&mut out, slot);
     put_u64(&mut out, values.len() as u64);
@@ -97,6 +99,7 @@ pub fn decode_episode_header(bytes: &[u8]) -> Result<EpisodeHeader, BridgeError>
         env_seed: reader.u64()?,
         terminated: reader.u8()?,
         epoch: reader.u64()?,
+        batch: reader.u64()?,
         incarnation: reader.u64()?,
         slot: reader.u32()?,
     };
@@ -379,6 +382,7 @@ mod tests {
             env_seed: 99,
             terminated: 1,
             epoch: 0x0bad_cafe,
+            batch: 18,
             incarnation: 2,
             slot: 5,
         };

@@ -16,6 +16,14 @@
 //! before it saw the cut stays its own. Which slots move depends on how far the workers
 //! got, never on how an episode turns out: the batch is still E episodes of the policy,
 //! every one started with the version kept.
+//!
+//! With a policy lag of one (`run.policy_lag = 1`) each snapshot also allots the batch of
+//! the *next* version, and a worker whose share of the open batch is started goes on with
+//! its share of that one, with the policy it holds (one version back): no worker waits
+//! for the update and the snapshot's trip. Such an episode's ticket names the batch it
+//! belongs to; the learner weights it by its importance ratios (`correct_for_lag`). Which
+//! policy an episode is started with depends on when its worker got there, never on how
+//! it turns out, so the batch is still E episodes fixed before they start.
 
 use std::collections::BTreeMap;
 
@@ -69,10 +77,12 @@ impl Batch {
         self.arrived[worker].len() + self.refused[worker] as usize == self.owed[worker] as usize
     }
 
-    /// Whether `ticket` of worker `worker` names an open slot of the batch.
+    /// Whether `ticket` of worker `worker`, on an episode collected with `version`, names
+    /// an open slot of the batch (an episode started ahead was collected one version back).
     fn open_slot(&self, epoch: u64, worker: usize, version: u64, ticket: Ticket) -> bool {
         ticket.epoch == epoch
-            && version == self.version
+            && ticket.batch == self.version
+            && (version == self.version || version + 1 == self.version)
             && self.shares.get(worker).is_some_and(|share| {
                 share.incarnation == ticket.incarnation && ticket.slot < self.owed[worker]
             })
@@ -92,6 +102,46 @@ impl Batch {
         if let Some(moving) = self.moving.take() {
             self.set_share(moving.from, self.owed[moving.from]);
         }
+    }
+
+    /// Worker `w`'s share now belongs to its new incarnation `incarnation`: what its
+    /// predecessor left unfinished is written off whole (`Some`: the episodes of the
+    /// share, to collect again), a finished share stays.
+    fn write_off(&mut self, w: usize, incarnation: u64) -> Option<u32> {
+        if self.shares[w].incarnation >= incarnation || self.share_complete(w) {
+            return None;
+        }
+        // The launcher starts a replacement only once its predecessor is dead, so the
+        // predecessor's share can never be completed.
+        if self.moving.is_some_and(|m| m.from == w || m.to == w) {
+            self.call_off_move();
+        }
+        self.arrived[w].clear();
+        self.refused[w] = 0;
+        self.shares[w].incarnation = incarnation;
+        Some(self.owed[w])
+    }
+
+    /// Worker `w`'s incarnation `incarnation` left for good: its unfinished share is
+    /// written off whole and goes round the workers `here` (`Some`: the episodes moved).
+    fn give_away(&mut self, w: usize, incarnation: u64, here: &[usize]) -> Option<u32> {
+        if self.shares[w].incarnation != incarnation || self.share_complete(w) || here.is_empty() {
+            return None;
+        }
+        self.call_off_move();
+        let owed = self.owed[w];
+        self.arrived[w].clear();
+        self.refused[w] = 0;
+        self.owed[w] = 0;
+        self.set_share(w, 0);
+        for (k, &v) in here.iter().cycle().take(owed as usize).enumerate() {
+            self.owed[v] += 1;
+            if k < here.len() {
+                self.shares[v].revision += 1;
+            }
+            self.shares[v].episodes = self.owed[v];
+        }
+        Some(owed)
     }
 
     /// `progress` if it is of worker `worker`'s current share in this batch.
@@ -126,8 +176,12 @@ pub struct Allotment {
     departed: Vec<bool>,
     /// Whether a worker whose share is done takes over unstarted slots of another.
     take_over: bool,
+    /// Whether every snapshot allots the next version's batch too (`run.policy_lag = 1`).
+    lag: bool,
     /// `None` before the first allotment and between a batch's use and the next one.
     batch: Option<Batch>,
+    /// With `lag`: the batch of the version after `batch`'s, allotted with it.
+    ahead: Option<Batch>,
 }
 
 /// What a report of a new worker incarnation did to the open batch.
@@ -153,7 +207,7 @@ pub enum TakenOver {
 }
 
 impl Allotment {
-    pub fn new(epoch: u64, workers: u32, episodes: usize, take_over: bool) -> Self {
+    pub fn new(epoch: u64, workers: u32, episodes: usize, take_over: bool, lag: bool) -> Self {
         Self {
             epoch,
             schedule: Schedule::new(workers, episodes),
@@ -161,8 +215,20 @@ impl Allotment {
             progress: vec![None; workers as usize],
             departed: vec![false; workers as usize],
             take_over,
+            lag,
             batch: None,
+            ahead: None,
         }
+    }
+
+    /// The open batches: the one learned from next, and the one ahead of it.
+    fn batches(&mut self) -> impl Iterator<Item = &mut Batch> {
+        self.batch.iter_mut().chain(self.ahead.iter_mut())
+    }
+
+    /// The open batch of version `version`.
+    fn batch_of(&mut self, version: u64) -> Option<&mut Batch> {
+        self.batches().find(|b| b.version == version)
     }
 
     pub fn epoch(&self) -> u64 {
@@ -186,22 +252,11 @@ impl Allotment {
         let w = worker as usize;
         self.progress[w] = None;
         self.departed[w] = false;
-        match &mut self.batch {
-            Some(batch)
-                if batch.shares[w].incarnation < incarnation && !batch.share_complete(w) =>
-            {
-                // The launcher starts a replacement only once its predecessor is dead, so
-                // the predecessor's share can never be completed.
-                if batch.moving.is_some_and(|m| m.from == w || m.to == w) {
-                    batch.call_off_move();
-                }
-                batch.arrived[w].clear();
-                batch.refused[w] = 0;
-                batch.shares[w].incarnation = incarnation;
-                Heard::Reallotted(batch.owed[w])
-            }
-            _ => Heard::Nothing,
-        }
+        let written_off: Option<u32> = self
+            .batches()
+            .filter_map(|batch| batch.write_off(w, incarnation))
+            .reduce(|a, b| a + b);
+        written_off.map_or(Heard::Nothing, Heard::Reallotted)
     }
 
     /// Worker `worker` said how far it got with the allotment it obeys (a report of an
@@ -229,33 +284,30 @@ impl Allotment {
         let here: Vec<usize> = (0..self.departed.len())
             .filter(|&v| !self.departed[v])
             .collect();
-        match &mut self.batch {
-            Some(batch)
-                if batch.shares[w].incarnation == incarnation
-                    && !batch.share_complete(w)
-                    && !here.is_empty() =>
-            {
-                batch.call_off_move();
-                let owed = batch.owed[w];
-                batch.arrived[w].clear();
-                batch.refused[w] = 0;
-                batch.owed[w] = 0;
-                batch.set_share(w, 0);
-                for (k, &v) in here.iter().cycle().take(owed as usize).enumerate() {
-                    batch.owed[v] += 1;
-                    if k < here.len() {
-                        batch.shares[v].revision += 1;
-                    }
-                    batch.shares[v].episodes = batch.owed[v];
-                }
-                Heard::Reallotted(owed)
-            }
-            _ => Heard::Nothing,
-        }
+        let moved: Option<u32> = self
+            .batches()
+            .filter_map(|batch| batch.give_away(w, incarnation, &here))
+            .reduce(|a, b| a + b);
+        moved.map_or(Heard::Nothing, Heard::Reallotted)
     }
 
-    /// Allot version `version`'s batch; the shares to publish with it.
+    /// Allot version `version`'s batch (with a lag, the batch allotted ahead with the
+    /// version before, as it stands, and the next version's); the shares to publish with
+    /// it.
     pub fn open(&mut self, version: u64) -> Vec<Share> {
+        let batch = match self.ahead.take() {
+            Some(ahead) if ahead.version == version => ahead,
+            _ => self.fresh(version),
+        };
+        self.batch = Some(batch);
+        if self.lag {
+            self.ahead = Some(self.fresh(version + 1));
+        }
+        self.shares()
+    }
+
+    /// A batch of version `version` as the schedule splits it over the workers here.
+    fn fresh(&self, version: u64) -> Batch {
         let mut split = schedule_split(&self.schedule, version);
         // A departed worker's part goes round the others.
         let here: Vec<usize> = (0..split.len()).filter(|&v| !self.departed[v]).collect();
@@ -280,20 +332,24 @@ impl Allotment {
                 revision: 0,
             })
             .collect();
-        self.batch = Some(Batch {
+        Batch {
             version,
             arrived: vec![BTreeMap::new(); shares.len()],
             refused: vec![0; shares.len()],
             owed: shares.iter().map(|s| s.episodes).collect(),
-            shares: shares.clone(),
+            shares,
             moving: None,
-        });
-        shares
+        }
     }
 
-    /// The shares of the open batch (to publish again after a reallotment).
-    pub fn shares(&self) -> Option<&[Share]> {
-        self.batch.as_ref().map(|b| b.shares.as_slice())
+    /// The shares of the open batch, then of the batch ahead (to publish again after a
+    /// reallotment); empty when no batch is open.
+    pub fn shares(&self) -> Vec<Share> {
+        let Some(batch) = &self.batch else {
+            return Vec::new();
+        };
+        let ahead = self.ahead.iter().flat_map(|a| &a.shares);
+        batch.shares.iter().chain(ahead).copied().collect()
     }
 
     /// One step of moving unstarted slots from a slow worker to one that has started its
@@ -388,11 +444,12 @@ impl Allotment {
     /// Take `episode` into the open batch if its ticket names a slot of it; otherwise
     /// hand it back (it is stale: another version, learner or incarnation).
     pub fn admit(&mut self, ticket: Ticket, episode: Episode) -> Result<(), Episode> {
-        let Some(batch) = self.batch.as_mut() else {
+        let epoch = self.epoch;
+        let Some(batch) = self.batch_of(ticket.batch) else {
             return Err(episode);
         };
         let w = episode.worker as usize;
-        if !batch.open_slot(self.epoch, w, episode.policy_version, ticket) {
+        if !batch.open_slot(epoch, w, episode.policy_version, ticket) {
             return Err(episode);
         }
         batch.arrived[w].insert(ticket.slot, episode);
@@ -405,8 +462,9 @@ impl Allotment {
     /// batch stays E usable episodes.
     pub fn refused(&mut self, worker: u32, version: u64, ticket: Ticket) -> bool {
         let w = worker as usize;
-        match self.batch.as_mut() {
-            Some(batch) if batch.open_slot(self.epoch, w, version, ticket) => {
+        let epoch = self.epoch;
+        match self.batch_of(ticket.batch) {
+            Some(batch) if batch.open_slot(epoch, w, version, ticket) => {
                 batch.call_off_move();
                 batch.refused[w] += 1;
                 batch.owed[w] += 1;
@@ -446,9 +504,11 @@ mod tests {
         episode
     }
 
+    /// A ticket of version 0's batch.
     fn ticket(epoch: u64, incarnation: u64, slot: u32) -> Ticket {
         Ticket {
             epoch,
+            batch: 0,
             incarnation,
             slot,
         }
@@ -456,7 +516,7 @@ mod tests {
 
     /// Three workers heard at incarnation 0, E = 4, version 0 open: shares 2, 1, 1.
     fn opened() -> Allotment {
-        let mut allotment = Allotment::new(9, 3, 4, true);
+        let mut allotment = Allotment::new(9, 3, 4, true, false);
         assert!(!allotment.heard_every_worker());
         for w in 0..3 {
             assert_eq!(allotment.heard(w, 0), Heard::Nothing);
@@ -529,7 +589,7 @@ mod tests {
         // Worker 0 had one of two: both are written off, the share is its successor's.
         assert_eq!(allotment.heard(0, 1), Heard::Reallotted(2));
         assert_eq!(allotment.heard(0, 1), Heard::Nothing, "heard once");
-        let shares = allotment.shares().expect("open");
+        let shares = allotment.shares();
         assert_eq!(
             shares[0],
             Share {
@@ -567,7 +627,7 @@ mod tests {
         assert!(!allotment.refused(0, 0, ticket(8, 0, 0)));
         assert!(!allotment.refused(0, 1, ticket(9, 0, 0)));
         assert!(allotment.refused(1, 0, ticket(9, 0, 0)));
-        assert_eq!(allotment.shares().expect("open")[1].episodes, 2);
+        assert_eq!(allotment.shares()[1].episodes, 2);
         allotment
             .admit(ticket(9, 0, 0), episode(0, 1, 0))
             .expect("fits");
@@ -597,7 +657,7 @@ mod tests {
 
     /// Three workers at incarnation 0, E = 12, version 0 open: shares of 4.
     fn opened_twelve(take_over: bool) -> Allotment {
-        let mut allotment = Allotment::new(9, 3, 12, take_over);
+        let mut allotment = Allotment::new(9, 3, 12, take_over, false);
         for w in 0..3 {
             allotment.heard(w, 0);
         }
@@ -606,7 +666,7 @@ mod tests {
     }
 
     fn episodes(allotment: &Allotment) -> Vec<u32> {
-        let shares = allotment.shares().expect("open");
+        let shares = allotment.shares();
         shares.iter().map(|s| s.episodes).collect()
     }
 
@@ -632,12 +692,7 @@ mod tests {
         allotment.progressed(2, progress(1, 3, 1));
         assert_eq!(allotment.take_over(), TakenOver::Moved(1));
         assert_eq!(episodes(&allotment), vec![5, 4, 3]);
-        let revisions: Vec<u32> = allotment
-            .shares()
-            .expect("open")
-            .iter()
-            .map(|s| s.revision)
-            .collect();
+        let revisions: Vec<u32> = allotment.shares().iter().map(|s| s.revision).collect();
         assert_eq!(revisions, vec![1, 0, 2]);
         // Worker 0 has not reported its new share yet: no further move.
         assert_eq!(allotment.take_over(), TakenOver::Nothing);
@@ -736,7 +791,7 @@ mod tests {
             .expect("fits");
         assert_eq!(allotment.heard(2, 1), Heard::Reallotted(4));
         assert_eq!(episodes(&allotment), vec![4, 4, 4]);
-        assert_eq!(allotment.shares().expect("open")[2].incarnation, 1);
+        assert_eq!(allotment.shares()[2].incarnation, 1);
         // The dead one's answer comes too late to count.
         allotment.progressed(2, progress(1, 1, 1));
         assert_eq!(allotment.take_over(), TakenOver::Nothing);
@@ -768,5 +823,85 @@ mod tests {
 
     fn episodes_of(shares: Vec<Share>) -> Vec<u32> {
         shares.iter().map(|s| s.episodes).collect()
+    }
+
+    /// A ticket of the batch of version `batch`.
+    fn ticket_of(batch: u64, incarnation: u64, slot: u32) -> Ticket {
+        Ticket {
+            batch,
+            ..ticket(9, incarnation, slot)
+        }
+    }
+
+    /// Three workers at incarnation 0, E = 4, a policy lag of one, version 0 open.
+    fn opened_with_lag() -> Allotment {
+        let mut allotment = Allotment::new(9, 3, 4, true, true);
+        for w in 0..3 {
+            allotment.heard(w, 0);
+        }
+        // The open batch's shares, then the batch ahead's (version 1: the schedule rotates
+        // the extra episode to worker 1).
+        assert_eq!(episodes_of(allotment.open(0)), vec![2, 1, 1, 1, 2, 1]);
+        allotment
+    }
+
+    #[test]
+    fn with_a_lag_episodes_started_ahead_wait_for_their_batch_and_fill_it() {
+        let mut allotment = opened_with_lag();
+        // Worker 2 is done with version 0's share and starts its share of version 1's
+        // batch with policy 0; a version-0 episode cannot claim to be of batch 2.
+        allotment
+            .admit(ticket_of(1, 0, 0), episode(2, 1, 0))
+            .expect("ahead, policy one version back");
+        assert!(allotment
+            .admit(ticket_of(2, 0, 0), episode(2, 2, 0))
+            .is_err());
+        // Nor can an episode of policy 1 belong to batch 0.
+        assert!(allotment
+            .admit(ticket_of(0, 0, 0), episode(1, 3, 1))
+            .is_err());
+        for (w, slot, index) in [(0, 0, 0), (0, 1, 1), (1, 0, 0), (2, 0, 0)] {
+            allotment
+                .admit(ticket_of(0, 0, slot), episode(w, index, 0))
+                .expect("version 0's batch");
+        }
+        assert_eq!(allotment.take_batch().map(|b| b.len()), Some(4));
+        // Version 1's batch is the one allotted ahead, with what arrived for it already.
+        assert_eq!(episodes_of(allotment.open(1)), vec![1, 2, 1, 1, 1, 2]);
+        assert!(allotment.take_batch().is_none());
+        for (w, slot, index) in [(0, 0, 2), (1, 0, 1), (1, 1, 2)] {
+            allotment
+                .admit(ticket_of(1, 0, slot), episode(w, index, 1))
+                .expect("version 1's batch, on-policy");
+        }
+        let batch = allotment.take_batch().expect("complete");
+        let versions: Vec<u64> = batch.iter().map(|e| e.policy_version).collect();
+        // In (index, worker) order: (1, 1), (1, 2) — the lagged one —, (2, 0), (2, 1).
+        assert_eq!(versions, vec![1, 0, 1, 1]);
+    }
+
+    #[test]
+    fn with_a_lag_a_replacement_owes_both_of_its_predecessors_shares() {
+        let mut allotment = opened_with_lag();
+        allotment
+            .admit(ticket_of(0, 0, 0), episode(1, 0, 0))
+            .expect("version 0's batch");
+        allotment
+            .admit(ticket_of(1, 0, 0), episode(0, 2, 0))
+            .expect("ahead");
+        // Worker 1's version-0 share is whole and stays; its share ahead (2) is not and
+        // goes to the replacement. Worker 0's share ahead is whole, its version-0 share (2)
+        // is not.
+        assert_eq!(allotment.heard(1, 1), Heard::Reallotted(2));
+        assert_eq!(allotment.heard(0, 1), Heard::Reallotted(2));
+        let incarnations: Vec<u64> = allotment.shares().iter().map(|s| s.incarnation).collect();
+        assert_eq!(incarnations, vec![1, 0, 0, 0, 1, 0]);
+        assert!(allotment
+            .admit(ticket_of(1, 1, 0), episode(1, 1 << 32, 0))
+            .is_ok());
+        // A host that leaves gives both of its shares away.
+        let mut left = opened_with_lag();
+        assert_eq!(left.left(2, 0), Heard::Reallotted(2));
+        assert_eq!(episodes_of(left.shares()), vec![3, 1, 0, 2, 2, 0]);
     }
 }

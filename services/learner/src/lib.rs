@@ -38,7 +38,8 @@ use gprl_rl::schedule::Schedule;
 use gprl_rl::{Episode, LearnError, Learner, Shapes};
 use gprl_wire::checkpoint::{self, LearnerCheckpoint};
 use gprl_wire::codec::{
-    allotment_bytes, encode_snapshot, read_episode_for, snapshot_capacity, snapshot_sample,
+    allotment_bytes, encode_snapshot, most_shares, read_episode_for, snapshot_capacity,
+    snapshot_sample,
 };
 use gprl_wire::messages::{
     EpisodeHeader, LearnerReport, ReportHeader, ReportKind, SnapshotHeader, WorkerReport,
@@ -61,6 +62,9 @@ pub struct LearnerOptions {
     /// On-policy: a worker whose share of a version is done takes over unstarted slots of
     /// a slower one (`docs/design.md` §3.2).
     pub take_over_slots: bool,
+    /// On-policy: every snapshot allots the next version's batch too, which workers start
+    /// with the policy they hold once their share is started (`run.policy_lag = 1`).
+    pub policy_lag: bool,
     /// How long to poll for episodes before sleeping on the event service.
     pub spin: Duration,
     /// The counters of the checkpoint the learner was restored from (`None`: a fresh start).
@@ -205,7 +209,7 @@ pub fn learn<L: Learner>(
     // Before any worker starts: a replacement's first report says it replaced one.
     let worker_reports = Channel::open(&node, names.worker_reports()?)?.receiver()?;
     // Made for the largest snapshot at once, as the launcher sized the service.
-    let largest = snapshot_capacity(learner)? + allotment_bytes(options.workers);
+    let largest = snapshot_capacity(learner)? + allotment_bytes(most_shares(options.workers));
     let snapshots = Channel::open(&node, names.snapshots()?)?.sender(largest)?;
 
     let waitset = WaitSetBuilder::new()
@@ -231,6 +235,7 @@ pub fn learn<L: Learner>(
             options.workers,
             batching.episodes_per_update,
             options.take_over_slots,
+            options.policy_lag,
         ))
     } else {
         Queue::Arrival(VecDeque::new(), batching.episodes_per_update)
@@ -431,7 +436,7 @@ impl<F> Service<'_, F> {
         }
         if reallotted {
             if let Queue::Allotted(allotment) = &self.queue {
-                let shares = allotment.shares().unwrap_or_default().to_vec();
+                let shares = allotment.shares();
                 let epoch = allotment.epoch();
                 self.send_snapshot(self.version, epoch, &shares)?;
             }

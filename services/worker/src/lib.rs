@@ -60,6 +60,9 @@ pub struct WorkerOptions {
     pub schedule: Option<Schedule>,
     /// How long to poll for a response before sleeping on the event service.
     pub spin: Duration,
+    /// Whether snapshots allot the next version's batch too (`run.policy_lag = 1`): a
+    /// worker whose share is started goes on with its share of that batch.
+    pub policy_lag: bool,
 }
 
 /// What a worker did, when it stops.
@@ -148,30 +151,52 @@ struct Policy<S> {
     epoch: u64,
     /// Its allotment, one share per worker (empty: start episodes without one).
     shares: Vec<Share>,
+    /// With a policy lag, the allotment of the next version's batch (else empty).
+    ahead: Vec<Share>,
 }
 
 impl<S> Policy<S> {
     /// This worker incarnation's share of the policy's allotment (`None`: no allotment, no
     /// limit; a share of 0 episodes when the allotment gives it none).
     fn share(&self, options: &WorkerOptions) -> Option<Share> {
-        if self.shares.is_empty() {
-            return None;
-        }
-        let share = self.shares.get(options.worker as usize).copied();
-        Some(
-            share
-                .filter(|s| s.incarnation == options.incarnation)
-                .unwrap_or_default(),
-        )
+        share_of(&self.shares, options)
+    }
+
+    /// Its share of the batch ahead (`None`: nothing is allotted ahead).
+    fn share_ahead(&self, options: &WorkerOptions) -> Option<Share> {
+        share_of(&self.ahead, options)
     }
 }
 
+/// This worker incarnation's share in `shares` (`None` when `shares` is empty).
+fn share_of(shares: &[Share], options: &WorkerOptions) -> Option<Share> {
+    if shares.is_empty() {
+        return None;
+    }
+    let share = shares.get(options.worker as usize).copied();
+    Some(
+        share
+            .filter(|s| s.incarnation == options.incarnation)
+            .unwrap_or_default(),
+    )
+}
+
+/// A snapshot's allotment entries split into the open batch's and, with a policy lag,
+/// the batch ahead's (the second half).
+fn split_allotment(mut shares: Vec<Share>, options: &WorkerOptions) -> (Vec<Share>, Vec<Share>) {
+    if !options.policy_lag {
+        return (shares, Vec::new());
+    }
+    let ahead = shares.split_off(shares.len() / 2);
+    (shares, ahead)
+}
+
 /// The newest snapshot sample not decoded yet: its header, its encoding and its
-/// allotment.
+/// allotment (the open batch's shares, and the batch ahead's).
 struct Pending {
     header: SnapshotHeader,
     bytes: Vec<u8>,
-    shares: Vec<Share>,
+    allotment: (Vec<Share>, Vec<Share>),
 }
 
 /// The policy episodes start with, and a newer snapshot waiting to be decoded.
@@ -186,7 +211,7 @@ impl<S> Held<S> {
     fn take(&mut self, newest: Pending) {
         let policy = &mut self.policy;
         if (newest.header.epoch, newest.header.version) == (policy.epoch, policy.version) {
-            policy.shares = newest.shares;
+            (policy.shares, policy.ahead) = newest.allotment;
             self.pending = None;
         } else {
             self.pending = Some(newest);
@@ -218,7 +243,8 @@ impl Pending {
                 version: self.header.version,
                 snapshot,
                 epoch: self.header.epoch,
-                shares: self.shares,
+                shares: self.allotment.0,
+                ahead: self.allotment.1,
             }),
             Err(err) => {
                 eprintln!(
@@ -264,23 +290,28 @@ impl Standing {
     }
 }
 
-/// The episodes started with one allotment (a learner incarnation's version).
+/// The episodes started under one allotment (a learner incarnation's version): of its
+/// batch, and of the batch ahead.
 #[derive(Default)]
 struct Serving {
     epoch: u64,
     version: u64,
     started: u32,
+    started_ahead: u32,
 }
 
 impl Serving {
-    /// Follow `policy`: a new allotment starts the count again; the same one published
-    /// again (a share moved to another worker's replacement) keeps it.
+    /// Follow `policy`: a new allotment starts the count again — except that what was
+    /// started ahead of it is started of it; the same one published again (a share moved
+    /// to another worker's replacement) keeps it.
     fn follow<S>(&mut self, policy: &Policy<S>) {
         if (self.epoch, self.version) != (policy.epoch, policy.version) {
+            let next = self.epoch == policy.epoch && self.version + 1 == policy.version;
             *self = Serving {
                 epoch: policy.epoch,
                 version: policy.version,
-                started: 0,
+                started: if next { self.started_ahead } else { 0 },
+                started_ahead: 0,
             };
         }
     }
@@ -328,7 +359,7 @@ pub fn work<L: Learner>(options: WorkerOptions) -> Result<WorkerStats, WorkerErr
     let mut sequence = 0u64;
     let mut serving = Serving::default();
     'turns: loop {
-        if let Some(newest) = newest_snapshot(&snapshots)? {
+        if let Some(newest) = newest_snapshot(&snapshots, &options)? {
             held.take(newest);
         }
         // Decoded only now that an episode may start with it.
@@ -454,7 +485,7 @@ fn wait_for_snapshot<L: Learner>(
 ) -> Result<Option<Policy<L::Snapshot>>, WorkerError> {
     loop {
         if let Some(policy) =
-            newest_snapshot(snapshots)?.and_then(|p| p.decode::<L>(options.shapes()))
+            newest_snapshot(snapshots, options)?.and_then(|p| p.decode::<L>(options.shapes()))
         {
             return Ok(Some(policy));
         }
@@ -470,6 +501,7 @@ fn wait_for_snapshot<L: Learner>(
 /// (one whose lengths disagree with its header is refused); not decoded.
 fn newest_snapshot(
     snapshots: &Receiver<u8, SnapshotHeader>,
+    options: &WorkerOptions,
 ) -> Result<Option<Pending>, WorkerError> {
     let mut newest = None;
     while let Some(arrival) = snapshots.receive()? {
@@ -481,7 +513,7 @@ fn newest_snapshot(
                         newest = Some(Pending {
                             header,
                             bytes: bytes.to_vec(),
-                            shares,
+                            allotment: split_allotment(shares, options),
                         })
                     }
                     None => eprintln!(
@@ -504,17 +536,18 @@ fn newest_snapshot(
 }
 
 /// Give every waiting episode that may start now an actor built from the current policy
-/// (under an allotment, no more than this worker's share; `serving` counts them).
+/// (under an allotment, no more than this worker's share, and then its share of the
+/// batch ahead; `serving` counts them).
 fn start_episodes<L: Learner>(
     slots: &mut [Slot<L::Actor>],
     policy: &Policy<L::Snapshot>,
     serving: &mut Serving,
     options: &WorkerOptions,
 ) -> Result<(), WorkerError> {
-    let share = policy.share(options).map(|s| s.episodes);
     // Most turns start nothing: look before gathering the waiting slots.
-    let may_start = share.is_none_or(|share| serving.started < share);
-    if !may_start || !slots.iter().any(|s| matches!(s, Slot::Waiting(_))) {
+    if next_ticket(policy, serving, options).is_none()
+        || !slots.iter().any(|s| matches!(s, Slot::Waiting(_)))
+    {
         return Ok(());
     }
     // Lowest index first: a share is then the worker's next episodes in the order the
@@ -534,9 +567,6 @@ fn start_episodes<L: Learner>(
         let Slot::Waiting(episode) = slot else {
             continue;
         };
-        if share.is_some_and(|share| serving.started >= share) {
-            break;
-        }
         if let Some(schedule) = options.schedule {
             let wanted = schedule
                 .slot(schedule.global(options.worker, episode.index))
@@ -552,12 +582,14 @@ fn start_episodes<L: Learner>(
                 continue;
             }
         }
-        let ticket = Ticket {
-            epoch: policy.epoch,
-            incarnation: options.incarnation,
-            slot: serving.started,
+        let Some(ticket) = next_ticket(policy, serving, options) else {
+            break;
         };
-        serving.started += 1;
+        if ticket.batch == policy.version {
+            serving.started += 1;
+        } else {
+            serving.started_ahead += 1;
+        }
         let mut episode = std::mem::replace(episode, placeholder());
         episode.policy_version = policy.version;
         let state = episode.state(0).to_vec();
@@ -573,6 +605,31 @@ fn start_episodes<L: Learner>(
         });
     }
     Ok(())
+}
+
+/// The ticket of the next episode this worker may start with `policy`: the next slot of
+/// its share, or once that is all started, of its share of the batch ahead; `None` when
+/// it may start none. Without an allotment, every episode may start (the ticket is 0s).
+fn next_ticket<S>(
+    policy: &Policy<S>,
+    serving: &Serving,
+    options: &WorkerOptions,
+) -> Option<Ticket> {
+    let ticket = |batch, slot| Ticket {
+        epoch: policy.epoch,
+        batch,
+        incarnation: options.incarnation,
+        slot,
+    };
+    let Some(share) = policy.share(options) else {
+        return Some(ticket(policy.version, serving.started));
+    };
+    if serving.started < share.episodes {
+        return Some(ticket(policy.version, serving.started));
+    }
+    let ahead = policy.share_ahead(options)?;
+    (serving.started_ahead < ahead.episodes)
+        .then(|| ticket(policy.version + 1, serving.started_ahead))
 }
 
 /// Choose the actions of all running episodes and send them as one request (the others
@@ -778,6 +835,7 @@ mod tests {
             seed: 1,
             schedule: None,
             spin: Duration::ZERO,
+            policy_lag: false,
         }
     }
 
@@ -886,6 +944,7 @@ mod tests {
             snapshot: (),
             epoch,
             shares,
+            ahead: Vec::new(),
         }
     }
 

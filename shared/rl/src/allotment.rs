@@ -46,6 +46,9 @@ pub struct Ticket {
     /// The learner incarnation that made the allotment (random per learner process): a
     /// learner restarted from a checkpoint republishes old version numbers.
     pub epoch: u64,
+    /// The version whose batch the episode belongs to: the version it was collected with,
+    /// or the next one when it was started ahead of that version (`run.policy_lag = 1`).
+    pub batch: u64,
     /// The worker incarnation that started the episode.
     pub incarnation: u64,
     /// The episode's number within its worker's share (0, 1, …), given at its start.

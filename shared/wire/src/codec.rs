@@ -60,6 +60,7 @@ pub fn episode_header(episode: &Episode, run_id: u64, env_seed: u64) -> EpisodeH
         terminated: u8::from(episode.terminated),
         // No allotment: a sender that has one writes it with `with_ticket`.
         epoch: 0,
+        batch: 0,
         incarnation: 0,
         slot: 0,
     }
@@ -184,9 +185,15 @@ pub fn snapshot_capacity<L: Learner>(learner: &L) -> Result<usize, WireError> {
 /// incarnation (u64), its episodes (u32) and its revision (u32), little-endian.
 pub const SHARE_BYTES: usize = 16;
 
-/// The bytes an allotment for `workers` workers adds to a snapshot sample.
-pub fn allotment_bytes(workers: u32) -> usize {
-    SHARE_BYTES * workers as usize
+/// The bytes `shares` allotment entries add to a snapshot sample.
+pub fn allotment_bytes(shares: u32) -> usize {
+    SHARE_BYTES * shares as usize
+}
+
+/// The allotment entries of a snapshot for `workers` workers at most: one share per
+/// worker for the open batch and, with `run.policy_lag = 1`, one for the batch ahead.
+pub fn most_shares(workers: u32) -> u32 {
+    workers.saturating_mul(2)
 }
 
 /// `snapshot` followed by `shares`, as a snapshot sample carries them.

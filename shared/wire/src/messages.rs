@@ -15,8 +15,10 @@ use crate::ports::{Header, Refusal};
 /// The layout version of [`EpisodeHeader`] and its values; bumped when either changes.
 /// Format 2: states and actions of any dimension, as a flat slice of `f64`
 /// ([`crate::layout::EpisodeLayout`]). Format 3: the header carries the episode's ticket
-/// (`epoch`, `incarnation`, `slot`: [`gprl_rl::allotment::Ticket`]).
-pub const EPISODE_FORMAT: u32 = 3;
+/// (`epoch`, `incarnation`, `slot`: [`gprl_rl::allotment::Ticket`]). Format 4: the ticket
+/// names the batch the episode belongs to (`batch`: one version ahead of the episode's
+/// own when it was started ahead, `run.policy_lag = 1`).
+pub const EPISODE_FORMAT: u32 = 4;
 
 /// The low bits of an episode's `index` count within one start of a worker slot: the
 /// `k`-th start of a slot (a replaced simulator, or the `k`-th host given a joined-host
@@ -68,6 +70,8 @@ pub struct EpisodeHeader {
     /// allotment the episode was started under (0 when the run allots nothing: off-policy
     /// or deterministic), …
     pub epoch: u64,
+    /// … the version whose batch it belongs to, …
+    pub batch: u64,
     /// … the worker incarnation that started it, …
     pub incarnation: u64,
     /// … and its slot within that worker's share of its version.
@@ -79,6 +83,7 @@ impl EpisodeHeader {
     pub fn ticket(&self) -> Ticket {
         Ticket {
             epoch: self.epoch,
+            batch: self.batch,
             incarnation: self.incarnation,
             slot: self.slot,
         }
@@ -88,6 +93,7 @@ impl EpisodeHeader {
     pub fn with_ticket(self, ticket: Ticket) -> Self {
         Self {
             epoch: ticket.epoch,
+            batch: ticket.batch,
             incarnation: ticket.incarnation,
             slot: ticket.slot,
             ..self

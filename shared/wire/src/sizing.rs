@@ -48,7 +48,9 @@ impl Limits {
     /// Bytes of the largest snapshot sample: the encoding and the allotment behind it.
     pub fn snapshot_sample_bytes(&self) -> usize {
         self.snapshot_bytes
-            .saturating_add(crate::codec::allotment_bytes(self.workers))
+            .saturating_add(crate::codec::allotment_bytes(crate::codec::most_shares(
+                self.workers,
+            )))
     }
 
     /// The layout of one worker's simulator line.

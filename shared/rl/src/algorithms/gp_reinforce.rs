@@ -34,7 +34,7 @@ use crate::algorithm::{
 };
 use crate::driver::UpdateStats;
 use crate::algorithms::reinforce::{
-    baselined_returns, check_env, policy_gradient, take_step, Baseline, Features, GaussianPolicy,
+    baselined_returns, correct_for_lag, check_env, policy_gradient, take_step, Baseline, Features, GaussianPolicy,
     PolicyActor, PolicyConfig,
 };
 use crate::config::{check_positive, check_range, ConfigError};
@@ -224,6 +224,11 @@ pub struct GpReinforce {
     critic: Option<Critic>,
     /// Basis size of the last critic.
     last_basis: usize,
+    /// The policy before the last step: lagged episodes were collected with it (see
+    /// [`correct_for_lag`]). Not checkpointed: a restarted learner's first batches hold no
+    /// lagged episode.
+    #[serde(skip)]
+    previous: Option<GaussianPolicy>,
 }
 
 /// What the critic says about every step of one episode.
@@ -285,6 +290,7 @@ impl GpReinforce {
             adam: Adam::default(),
             critic: None,
             last_basis: 0,
+            previous: None,
         })
     }
 
@@ -471,7 +477,7 @@ impl GpReinforce {
         rng: &mut dyn RngCore,
     ) -> Result<Vec<f64>, LearnError> {
         let critiques = self.critique(episodes, rng)?;
-        let weights: Vec<Vec<f64>> = match self.config.form {
+        let mut weights: Vec<Vec<f64>> = match self.config.form {
             Form::Advantage => critiques
                 .iter()
                 .map(|c| c.q_m.iter().zip(&c.value).map(|(q, v)| q - v).collect())
@@ -481,6 +487,14 @@ impl GpReinforce {
                 baselined_returns(&q_m, self.config.baseline)
             }
         };
+        correct_for_lag(
+            &self.policy,
+            self.previous.as_ref(),
+            self.steps,
+            episodes,
+            &mut weights,
+            self.config.policy.importance_cap,
+        );
         Ok(policy_gradient(&self.policy, episodes, &weights))
     }
 }
@@ -569,6 +583,7 @@ impl Learner for GpReinforce {
         check_batch(episodes, None)?;
         let gradient = self.gradient(episodes, rng)?;
         self.steps += 1;
+        self.previous = Some(self.policy.clone());
         take_step(
             &mut self.policy,
             &self.config.policy,

@@ -99,6 +99,10 @@ pub struct PolicyConfig {
     pub adam_beta1: f64,
     pub adam_beta2: f64,
     pub adam_epsilon: f64,
+    /// Episodes collected with the policy one version back (`run.policy_lag = 1`) enter
+    /// the gradient with per-decision importance weights π/μ, each capped here (V-trace's
+    /// c̄); 0 takes them uncorrected, as if on-policy (the ablation).
+    pub importance_cap: f64,
 }
 
 impl Default for PolicyConfig {
@@ -116,6 +120,7 @@ impl Default for PolicyConfig {
             adam_beta1: 0.9,
             adam_beta2: 0.999,
             adam_epsilon: 1e-8,
+            importance_cap: 1.0,
         }
     }
 }
@@ -142,6 +147,12 @@ impl PolicyConfig {
             self.adam_beta2,
             0.0,
             0.999_999_999,
+        )?;
+        check_range(
+            "algorithm.policy.importance_cap",
+            self.importance_cap,
+            0.0,
+            1e6,
         )?;
         check_range(
             "algorithm.policy.adam_epsilon",
@@ -342,6 +353,43 @@ pub fn policy_gradient(
     gradient
 }
 
+/// Correct the step weights of the episodes collected with the policy one version back.
+///
+/// A run with `run.policy_lag = 1` lets a worker start episodes of the next batch before
+/// the next policy exists (`docs/design.md` §3.2): the batch of version `version` then
+/// holds episodes of `version` and of `version − 1`, drawn from `behaviour` (μ) where the
+/// gradient is of `policy` (π). Step t of such an episode is weighted by the per-decision
+/// importance ratio ρ_t = Π_{k≤t} π(a_k|s_k)/μ(a_k|s_k), capped at `cap` (V-trace's
+/// c̄: the estimate's variance stays bounded, at the price of a bias toward μ's gradient
+/// where π has moved far). `cap` = 0 leaves the weights as they are (the ablation).
+/// Returns how many episodes were corrected.
+pub fn correct_for_lag(
+    policy: &GaussianPolicy,
+    behaviour: Option<&GaussianPolicy>,
+    version: u64,
+    episodes: &[Episode],
+    weights: &mut [Vec<f64>],
+    cap: f64,
+) -> usize {
+    let Some(behaviour) = behaviour.filter(|_| cap > 0.0 && version > 0) else {
+        return 0;
+    };
+    let mut corrected = 0;
+    for (episode, episode_weights) in episodes.iter().zip(weights) {
+        if episode.policy_version + 1 != version {
+            continue;
+        }
+        corrected += 1;
+        let mut log_ratio = 0.0;
+        for (t, weight) in episode_weights.iter_mut().enumerate() {
+            let (state, action) = (episode.state(t), episode.action(t));
+            log_ratio += policy.log_prob(state, action) - behaviour.log_prob(state, action);
+            *weight *= log_ratio.exp().min(cap);
+        }
+    }
+    corrected
+}
+
 /// Move `policy` along `gradient` (over [w, log σ]) as `config` says, then set σ for
 /// gradient step `next_step` (its schedule, or the learned log σ).
 pub fn take_step(
@@ -499,6 +547,10 @@ pub struct Reinforce {
     steps: u64,
     /// Adam's moments (untouched without `policy.adam`).
     adam: Adam,
+    /// The policy before the last step: lagged episodes were collected with it. Not
+    /// checkpointed: a restarted learner's first batches hold no lagged episode.
+    #[serde(skip)]
+    previous: Option<GaussianPolicy>,
 }
 
 impl Reinforce {
@@ -516,6 +568,7 @@ impl Reinforce {
             policy,
             steps: 0,
             adam: Adam::default(),
+            previous: None,
         })
     }
 
@@ -530,7 +583,15 @@ impl Reinforce {
             .iter()
             .map(|e| returns_to_go(&e.rewards, gamma))
             .collect();
-        let weights = baselined_returns(&returns, self.config.baseline);
+        let mut weights = baselined_returns(&returns, self.config.baseline);
+        correct_for_lag(
+            &self.policy,
+            self.previous.as_ref(),
+            self.steps,
+            episodes,
+            &mut weights,
+            self.config.policy.importance_cap,
+        );
         policy_gradient(&self.policy, episodes, &weights)
     }
 }
@@ -582,6 +643,7 @@ impl Learner for Reinforce {
         check_batch(episodes, None)?;
         let gradient = self.gradient(episodes);
         self.steps += 1;
+        self.previous = Some(self.policy.clone());
         take_step(
             &mut self.policy,
             &self.config.policy,
@@ -612,6 +674,44 @@ mod tests {
     use crate::driver::Target;
     use crate::envs::pole::{Config as PoleConfig, Pole};
     use crate::inprocess::train;
+
+    #[test]
+    fn lagged_episodes_are_weighted_by_their_capped_per_decision_ratios() {
+        let policy = |w: f64| GaussianPolicy {
+            features: Features::StateBias,
+            action_dim: 1,
+            weights: vec![w, 0.0],
+            sigma: 1.0,
+        };
+        let (target, behaviour) = (policy(1.0), policy(0.0));
+        // Version 3's batch: one episode collected with version 2 (behaviour), one with 3.
+        let episode = |version: u64| {
+            let mut e = Episode::new(0, version, version, &[1.0], 1);
+            e.push(&[2.0], -1.0, &[1.0]); // π favours it: ratio e^{1.5}
+            e.push(&[-1.0], -1.0, &[1.0]); // μ favours it: ratio e^{-1.5}
+            e
+        };
+        let episodes = [episode(2), episode(3)];
+        let ratio = |a: f64| (target.log_prob(&[1.0], &[a]) - behaviour.log_prob(&[1.0], &[a])).exp();
+        let weights = || vec![vec![1.0, 1.0]; 2];
+        for (cap, first, second) in [
+            (1.0, 1.0, ratio(2.0) * ratio(-1.0)),
+            (100.0, ratio(2.0), ratio(2.0) * ratio(-1.0)),
+        ] {
+            let mut w = weights();
+            let corrected = correct_for_lag(&target, Some(&behaviour), 3, &episodes, &mut w, cap);
+            assert_eq!(corrected, 1);
+            assert!((w[0][0] - first).abs() < 1e-12, "{cap}: {w:?}");
+            assert!((w[0][1] - second).abs() < 1e-12, "{cap}: {w:?}");
+            assert_eq!(w[1], vec![1.0, 1.0], "the on-policy episode keeps its weights");
+        }
+        // No correction without the behaviour policy, or with the cap 0 (the ablation).
+        for (behaviour, cap) in [(None, 1.0), (Some(&behaviour), 0.0)] {
+            let mut w = weights();
+            assert_eq!(correct_for_lag(&target, behaviour, 3, &episodes, &mut w, cap), 0);
+            assert_eq!(w, weights());
+        }
+    }
 
     #[test]
     fn grad_log_prob_matches_finite_differences() {
