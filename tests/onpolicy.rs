@@ -4,7 +4,9 @@
 //! worker's episodes still make its share of every update (none is stale), or, with
 //! `run.take_over_slots`, the others take over the slots it has not started and every
 //! batch is still whole; and a worker killed mid-share has that share written off,
-//! counted and collected again by its replacement, and the run finishes. The `Launch`
+//! counted and collected again by its replacement, and the run finishes; with
+//! `run.policy_lag = 1`, workers done with their share collect the next batch's with the
+//! policy they hold, and those episodes enter that batch. The `Launch`
 //! guard kills and reaps whatever is left when a test ends.
 
 mod common;
@@ -44,6 +46,29 @@ fn a_slow_worker_still_collects_its_share_of_every_update_and_nothing_is_stale()
             "worker {worker}: {published}\n{summary}"
         );
     }
+    assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
+}
+
+#[test]
+fn with_a_policy_lag_the_fast_workers_go_on_and_their_episodes_enter_the_next_batch() {
+    let scratch = Scratch::new("onpolicy-lag");
+    let out = scratch.path("run");
+    let lagged = SLOW_WORKER.replace("[algorithm]", "policy_lag = 1\n[algorithm]");
+    let (summary, run) = run_every_episode_learned(&scratch, &lagged, &out, 8, 6);
+    // Update u learned from the batch of version u − 1: episodes of that version and,
+    // started ahead by a worker done with its share, of the one before; never older.
+    let oldest = metrics_column(&out, "oldest_policy_version");
+    let newest = metrics_column(&out, "newest_policy_version");
+    let steps = metrics_column(&out, "step");
+    for ((step, old), new) in steps.iter().zip(&oldest).zip(&newest) {
+        assert_eq!(*new, step - 1, "update {step}");
+        assert!(*old + 2 >= *step && old <= new, "update {step}: {old}..{new}");
+    }
+    // Waiting for the slow worker, the others started their shares of the next batch.
+    assert!(
+        steps.iter().zip(&oldest).any(|(step, old)| old + 2 == *step),
+        "no lagged episode was learned from: {oldest:?}\n{summary}"
+    );
     assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());
 }
 
@@ -90,15 +115,15 @@ fn published_by_worker(summary: &serde_json::Value) -> Vec<u64> {
         .collect()
 }
 
-/// The `moved_slots` column of `metrics.csv` in `out`, one value per update.
-fn moved_by_update(out: &std::path::Path) -> Vec<u64> {
+/// The column `name` of `metrics.csv` in `out`, one value per update.
+fn metrics_column(out: &std::path::Path, name: &str) -> Vec<u64> {
     let text = std::fs::read_to_string(out.join("metrics.csv")).expect("metrics.csv");
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().expect("a header").split(',').collect();
     let column = header
         .iter()
-        .position(|h| *h == "moved_slots")
-        .expect("a moved_slots column");
+        .position(|h| *h == name)
+        .unwrap_or_else(|| panic!("no {name} column"));
     lines
         .map(|row| {
             row.split(',')
@@ -124,7 +149,7 @@ fn the_others_take_over_a_slow_workers_unstarted_slots_and_every_batch_is_whole(
     let (summary, run) = run_every_episode_learned(&scratch, TAKEN_OVER, &out, 6, 12);
     let moved = count(&summary, "moved_slots");
     assert!(moved > 0, "no slot moved: {summary}");
-    let by_update = moved_by_update(&out);
+    let by_update = metrics_column(&out, "moved_slots");
     assert_eq!(by_update.len(), 6);
     assert!(by_update.windows(2).all(|w| w[0] <= w[1]), "{by_update:?}");
     assert!(by_update[5] > 0 && by_update[5] <= moved, "{by_update:?}");
