@@ -62,11 +62,17 @@ fn with_a_policy_lag_the_fast_workers_go_on_and_their_episodes_enter_the_next_ba
     let steps = metrics_column(&out, "step");
     for ((step, old), new) in steps.iter().zip(&oldest).zip(&newest) {
         assert_eq!(*new, step - 1, "update {step}");
-        assert!(*old + 2 >= *step && old <= new, "update {step}: {old}..{new}");
+        assert!(
+            *old + 2 >= *step && old <= new,
+            "update {step}: {old}..{new}"
+        );
     }
     // Waiting for the slow worker, the others started their shares of the next batch.
     assert!(
-        steps.iter().zip(&oldest).any(|(step, old)| old + 2 == *step),
+        steps
+            .iter()
+            .zip(&oldest)
+            .any(|(step, old)| old + 2 == *step),
         "no lagged episode was learned from: {oldest:?}\n{summary}"
     );
     assert_eq!(leftover_files(run), Vec::<std::path::PathBuf>::new());

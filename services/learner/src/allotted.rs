@@ -235,9 +235,26 @@ impl Allotment {
         self.epoch
     }
 
-    /// Whether every worker has reported: only then is an allotment addressed right.
+    /// Whether every worker has reported or is counted as departed: only then is an
+    /// allotment addressed right.
     pub fn heard_every_worker(&self) -> bool {
-        self.incarnations.iter().all(Option::is_some)
+        self.incarnations
+            .iter()
+            .zip(&self.departed)
+            .all(|(heard, &departed)| heard.is_some() || departed)
+    }
+
+    /// Count every worker not heard from yet as departed (it gets no share until it
+    /// reports): a restarted learner does not wait forever for a worker that is gone (a
+    /// joined host that died while no learner listened). The workers it gave up on.
+    pub fn depart_unheard(&mut self) -> Vec<u32> {
+        let unheard: Vec<u32> = (0..self.incarnations.len() as u32)
+            .filter(|&w| self.incarnations[w as usize].is_none())
+            .collect();
+        for &w in &unheard {
+            self.departed[w as usize] = true;
+        }
+        unheard
     }
 
     /// Worker `worker` reported as incarnation `incarnation`.
@@ -903,5 +920,19 @@ mod tests {
         let mut left = opened_with_lag();
         assert_eq!(left.left(2, 0), Heard::Reallotted(2));
         assert_eq!(episodes_of(left.shares()), vec![3, 1, 0, 2, 2, 0]);
+    }
+
+    #[test]
+    fn a_worker_never_heard_is_given_up_on_and_gets_a_share_once_it_reports() {
+        let mut allotment = Allotment::new(9, 3, 12, true, false);
+        allotment.heard(0, 0);
+        allotment.heard(2, 0);
+        assert!(!allotment.heard_every_worker());
+        assert_eq!(allotment.depart_unheard(), vec![1]);
+        assert!(allotment.heard_every_worker());
+        assert_eq!(episodes_of(allotment.open(0)), vec![6, 0, 6]);
+        assert_eq!(allotment.heard(1, 0), Heard::Nothing);
+        allotment.take_batch();
+        assert_eq!(episodes_of(allotment.open(1)), vec![4, 4, 4]);
     }
 }

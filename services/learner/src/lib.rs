@@ -107,6 +107,10 @@ pub enum LearnerError {
 /// that subscribed late gets the latest snapshot on the next look.
 const HOUSEKEEPING: Duration = Duration::from_millis(20);
 
+/// How long a learner waits to hear every worker before it allots without the silent
+/// ones.
+const UNHEARD_GRACE: Duration = Duration::from_secs(5);
+
 /// The counts behind every report.
 #[derive(Debug, Default)]
 struct Counts {
@@ -402,16 +406,17 @@ impl<F> Service<'_, F> {
             };
             // After the target the open allotment is never learned from: nothing to redo.
             if let (Queue::Allotted(allotment), Some(_)) = (&mut self.queue, &self.finished) {
-                let mut heard = vec![allotment.heard(report.worker, report.incarnation)];
-                if report.closing != 0 {
+                let replaced = allotment.heard(report.worker, report.incarnation);
+                let left = if report.closing != 0 {
                     // Stopped before the target: a worker whose host left the run (the
                     // bridge says so for it), or one whose pair is being replaced. Its
                     // share goes to the others rather than wait for a replacement.
-                    heard.push(allotment.left(report.worker, report.incarnation));
+                    allotment.left(report.worker, report.incarnation)
                 } else {
                     allotment.progressed(report.worker, progress_of(&report));
-                }
-                for written_off in heard {
+                    Heard::Nothing
+                };
+                for written_off in [replaced, left] {
                     if let Heard::Reallotted(episodes) = written_off {
                         self.counts.written_off += u64::from(episodes);
                         reallotted = true;
@@ -515,10 +520,24 @@ impl<L: Learner, F: FnOnce(&L)> Transport<L> for Service<'_, F> {
         self.snapshot = encode_snapshot(&snapshot)?;
         self.version = version;
         // An allotment names each worker's incarnation: hear every worker first (a
-        // restarted learner does not know them; the workers report at least every 100 ms).
+        // restarted learner does not know them; the workers report at least every 100 ms
+        // while idle, and after every episode). A learner restarted from a checkpoint
+        // gives up on one not heard within a grace period: it is gone (a joined host that
+        // died while no learner listened), and the others go on without it. A fresh run
+        // waits for every worker, joined hosts' too, however long they take to come.
+        let waiting_since = Instant::now();
         while matches!(&self.queue, Queue::Allotted(a) if !a.heard_every_worker()) {
             if !self.admit()? {
                 return Ok(()); // stopped: next_batch says so
+            }
+            if let Queue::Allotted(allotment) = &mut self.queue {
+                if self.options.resumed.is_some() && waiting_since.elapsed() > UNHEARD_GRACE {
+                    let unheard = allotment.depart_unheard();
+                    eprintln!(
+                        "learner: allotting without worker(s) {unheard:?}: not heard within {} s",
+                        UNHEARD_GRACE.as_secs()
+                    );
+                }
             }
         }
         let (epoch, shares) = match &mut self.queue {

@@ -498,7 +498,8 @@ fn wait_for_snapshot<L: Learner>(
 }
 
 /// The newest snapshot sample waiting in the buffer, if any, with its lengths checked
-/// (one whose lengths disagree with its header is refused); not decoded.
+/// (one whose lengths disagree with its header is refused); not decoded. The buffer holds
+/// one sample (only the latest matters, `snapshot_sizing`), so a drain copies one or two.
 fn newest_snapshot(
     snapshots: &Receiver<u8, SnapshotHeader>,
     options: &WorkerOptions,

@@ -100,8 +100,8 @@ pub struct PolicyConfig {
     pub adam_beta2: f64,
     pub adam_epsilon: f64,
     /// Episodes collected with the policy one version back (`run.policy_lag = 1`) enter
-    /// the gradient with per-decision importance weights π/μ, each capped here (V-trace's
-    /// c̄); 0 takes them uncorrected, as if on-policy (the ablation).
+    /// the gradient with per-step importance weights π/μ, each capped here (IMPALA's ρ̄);
+    /// 0 takes them uncorrected, as if on-policy (the ablation).
     pub importance_cap: f64,
 }
 
@@ -358,11 +358,14 @@ pub fn policy_gradient(
 /// A run with `run.policy_lag = 1` lets a worker start episodes of the next batch before
 /// the next policy exists (`docs/design.md` §3.2): the batch of version `version` then
 /// holds episodes of `version` and of `version − 1`, drawn from `behaviour` (μ) where the
-/// gradient is of `policy` (π). Step t of such an episode is weighted by the per-decision
-/// importance ratio ρ_t = Π_{k≤t} π(a_k|s_k)/μ(a_k|s_k), capped at `cap` (V-trace's
-/// c̄: the estimate's variance stays bounded, at the price of a bias toward μ's gradient
-/// where π has moved far). `cap` = 0 leaves the weights as they are (the ablation).
-/// Returns how many episodes were corrected.
+/// gradient is of `policy` (π). Step t of such an episode is weighted by its own
+/// importance ratio ρ_t = π(a_t|s_t)/μ(a_t|s_t), capped at `cap` — the truncated weight
+/// of IMPALA's policy gradient. The product of the ratios over the steps before t would
+/// also correct for the states μ visited, but one version's step already moves it far
+/// from 1 over a hundred steps (capped, most of a lagged episode then counts for nothing):
+/// the per-step weight trades that part of the correction for a batch that keeps its
+/// size. `cap` = 0 leaves the weights as they are (the ablation). Returns how many
+/// episodes were corrected.
 pub fn correct_for_lag(
     policy: &GaussianPolicy,
     behaviour: Option<&GaussianPolicy>,
@@ -380,10 +383,9 @@ pub fn correct_for_lag(
             continue;
         }
         corrected += 1;
-        let mut log_ratio = 0.0;
         for (t, weight) in episode_weights.iter_mut().enumerate() {
             let (state, action) = (episode.state(t), episode.action(t));
-            log_ratio += policy.log_prob(state, action) - behaviour.log_prob(state, action);
+            let log_ratio = policy.log_prob(state, action) - behaviour.log_prob(state, action);
             *weight *= log_ratio.exp().min(cap);
         }
     }
@@ -676,7 +678,7 @@ mod tests {
     use crate::inprocess::train;
 
     #[test]
-    fn lagged_episodes_are_weighted_by_their_capped_per_decision_ratios() {
+    fn lagged_episodes_are_weighted_by_their_capped_per_step_ratios() {
         let policy = |w: f64| GaussianPolicy {
             features: Features::StateBias,
             action_dim: 1,
@@ -694,10 +696,7 @@ mod tests {
         let episodes = [episode(2), episode(3)];
         let ratio = |a: f64| (target.log_prob(&[1.0], &[a]) - behaviour.log_prob(&[1.0], &[a])).exp();
         let weights = || vec![vec![1.0, 1.0]; 2];
-        for (cap, first, second) in [
-            (1.0, 1.0, ratio(2.0) * ratio(-1.0)),
-            (100.0, ratio(2.0), ratio(2.0) * ratio(-1.0)),
-        ] {
+        for (cap, first, second) in [(1.0, 1.0, ratio(-1.0)), (100.0, ratio(2.0), ratio(-1.0))] {
             let mut w = weights();
             let corrected = correct_for_lag(&target, Some(&behaviour), 3, &episodes, &mut w, cap);
             assert_eq!(corrected, 1);
