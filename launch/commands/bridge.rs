@@ -26,6 +26,10 @@ enum Side {
     Learner(LearnerArgs),
     /// A rollout host's bridge.
     Rollout(RolloutArgs),
+    /// `gprl bench bridge`'s bare zenoh publisher in a process of its own (the far end
+    /// of its two-process yardstick).
+    #[command(hide = true)]
+    BareSender(BareSenderArgs),
 }
 
 #[derive(Args)]
@@ -59,6 +63,16 @@ struct RolloutArgs {
     connect: String,
     #[arg(long)]
     auth: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct BareSenderArgs {
+    /// The bench's learner host's run id names the keys; the configuration is unused.
+    #[command(flatten)]
+    service: ServiceArgs,
+    /// The bench's endpoint (it listens there).
+    #[arg(long)]
+    connect: String,
 }
 
 pub fn run(args: BridgeArgs) -> Result<()> {
@@ -100,6 +114,12 @@ pub fn run(args: BridgeArgs) -> Result<()> {
                 spin: args.service.spin(),
             };
             bridge.run(&node)?;
+            Ok(())
+        }
+        Side::BareSender(args) => {
+            // No iceoryx2 node here to handle SIGTERM: its default action ends the process.
+            wire_run::set_termination_signals_blocked(false);
+            gprl_bridge::bare::serve_orders(&endpoint(&args.connect)?, args.service.run()?)?;
             Ok(())
         }
     }

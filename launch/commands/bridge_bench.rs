@@ -6,15 +6,17 @@
 //! learner host's bridge and a rollout host's bridge (the real `gprl bridge` processes),
 //! joins the run as a rollout host's launcher does, then publishes mountain-car episodes
 //! of `--steps` steps as the rollout host's worker and receives them as the learner.
-//! Beside it, a bare zenoh pair (a router and a client session with the bridge's
-//! settings) moves messages of the same size. Measured:
+//! Beside it, two bare zenoh pairs (a router and a client session with the bridge's
+//! settings) move messages of the same size: one with both sessions in this process, one
+//! whose client (the publisher) is a process of its own (`gprl bridge bare-sender`), as
+//! the bridge's zenoh part is two sessions in two processes. Measured:
 //!
 //! - throughput: `--episodes` episodes as fast as backpressure lets them, episodes/s and
-//!   MB/s, bridge over bare;
+//!   MB/s, bridge over each bare pair;
 //! - latency: `--samples` episodes one at a time, each from its publication to the
 //!   learner's receipt; zenoh's one-way time and round trip for the same bytes.
 //!
-//! Rounds alternate bridge and bare, so that both see the same machine.
+//! Each round measures the bridge, then the pairs, so that all see the same machine.
 
 use std::cell::Cell;
 use std::path::{Path, PathBuf};
@@ -22,7 +24,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use gprl_bridge::bare::BarePair;
+use gprl_bridge::bare::{AcrossProcesses, BarePair};
 use gprl_bridge::codec::encode_episode;
 use gprl_bridge::joining::Membership;
 use gprl_bridge::network::Endpoint;
@@ -106,7 +108,7 @@ fn measure_rounds(
     hosts: &Hosts,
     values: &[f64],
     network_bytes: usize,
-) -> Result<Vec<(Figures, Figures)>> {
+) -> Result<Vec<Round>> {
     let header = hosts.header_of(args.steps);
     let (requests, asked) = mpsc::channel::<u64>();
     let (done, sent) = mpsc::channel::<Result<()>>();
@@ -142,13 +144,21 @@ fn measure_rounds(
     for round in 0..args.rounds {
         let bridged = hosts.measure(&ends, values, header, episodes, args.samples)?;
         let bare = measure_bare(network_bytes, episodes, args.samples)?;
+        let across = hosts.far_end.pair.throughput(network_bytes, episodes)?;
+        let per_s = |d: Duration| episodes as f64 / d.as_secs_f64();
         eprintln!(
-            "round {}: bridge {:.0} episodes/s, bare {:.0} messages/s",
+            "round {}: bridge {:.0} episodes/s, bare {:.0} messages/s in one process, \
+             {:.0} across two",
             round + 1,
-            episodes as f64 / bridged.throughput.as_secs_f64(),
-            episodes as f64 / bare.throughput.as_secs_f64()
+            per_s(bridged.throughput),
+            per_s(bare.throughput),
+            per_s(across)
         );
-        rounds.push((bridged, bare));
+        rounds.push(Round {
+            bridged,
+            bare,
+            across,
+        });
     }
     // Dropping the request channel (with `ends`) ends the worker thread.
     Ok(rounds)
@@ -189,6 +199,14 @@ impl Ends {
     }
 }
 
+/// One round: the bridge, the bare pair in one process, the bare pair across two (its
+/// throughput).
+struct Round {
+    bridged: Figures,
+    bare: Figures,
+    across: Duration,
+}
+
 /// One round's figures of one side.
 struct Figures {
     throughput: Duration,
@@ -222,6 +240,7 @@ struct Hosts {
     next_index: Cell<u64>,
     learner_bridge: Children<String>,
     rollout_bridge: Children<String>,
+    far_end: FarEnd,
     /// The learner host's bridge's `--out` (its `bridge.json`).
     out: PathBuf,
     // Held for their lifetime: the domains' services.
@@ -313,6 +332,7 @@ impl Hosts {
         wait_until(patience, "the rollout host's bridge to start", || {
             Ok(rollout_services.episodes.receivers() > 0)
         })?;
+        let far_end = FarEnd::start(learner_run, &config_path)?;
         Ok(Self {
             learner_run,
             rollout_run,
@@ -321,6 +341,7 @@ impl Hosts {
             next_index: Cell::new(0),
             learner_bridge,
             rollout_bridge,
+            far_end,
             out: dir.to_owned(),
             _learner_services: learner_services,
             _rollout_services: rollout_services,
@@ -448,6 +469,7 @@ impl Hosts {
     fn stop(mut self) -> Result<()> {
         let mut unclean = self.rollout_bridge.stop_where(|_| true);
         unclean.extend(self.learner_bridge.stop_where(|_| true));
+        unclean.extend(self.far_end.stop());
         let (learner, rollout) = (self.learner_run, self.rollout_run);
         drop(self);
         for run in [learner, rollout] {
@@ -457,6 +479,62 @@ impl Hosts {
             bail!("bridges did not stop cleanly: {}", unclean.join(", "));
         }
         Ok(())
+    }
+}
+
+/// The bare pair across two processes: its router here, its publisher a `gprl bridge
+/// bare-sender` process, made once for all rounds as the bridges are.
+struct FarEnd {
+    pair: AcrossProcesses,
+    process: Children<String>,
+}
+
+impl FarEnd {
+    fn start(run: RunId, config: &Path) -> Result<Self> {
+        let endpoint: Endpoint = format!("tcp/127.0.0.1:{}", free_port()?).parse()?;
+        let pair = AcrossProcesses::listen(&endpoint, run)?;
+        let mut process = Children::new(run, BRIDGE_GRACE);
+        process.spawn(
+            "the bare pair's publisher".into(),
+            "bridge bare-sender",
+            &service_args(run, config),
+            &["--connect".into(), endpoint.to_string()],
+        )?;
+        Ok(Self { pair, process })
+    }
+
+    /// Tell the publisher to exit and reap it; SIGTERM if it has not exited within
+    /// [`PATIENCE`].
+    fn stop(&mut self) -> Vec<String> {
+        let mut unclean = Vec::new();
+        match self.pair.close() {
+            Ok(()) => {
+                let deadline = Instant::now() + PATIENCE;
+                while Instant::now() < deadline {
+                    match self.process.reap() {
+                        Ok(exits) if exits.is_empty() => {
+                            std::thread::sleep(Duration::from_millis(10))
+                        }
+                        Ok(exits) => {
+                            unclean.extend(
+                                exits
+                                    .into_iter()
+                                    .filter(|exit| !exit.status.success())
+                                    .map(|exit| format!("{} ({})", exit.role, exit.status)),
+                            );
+                            return unclean;
+                        }
+                        Err(err) => {
+                            unclean.push(format!("{err:#}"));
+                            break;
+                        }
+                    }
+                }
+            }
+            Err(err) => unclean.push(format!("the bare pair's publisher: {err}")),
+        }
+        unclean.extend(self.process.stop_where(|_| true));
+        unclean
     }
 }
 
@@ -509,11 +587,10 @@ impl Drop for Scratch {
     }
 }
 
-fn print_figures(args: &BridgeBenchArgs, bytes: usize, rounds: &[(Figures, Figures)]) {
-    let bridge: Vec<&Figures> = rounds.iter().map(|r| &r.0).collect();
-    let bare: Vec<&Figures> = rounds.iter().map(|r| &r.1).collect();
+fn print_figures(args: &BridgeBenchArgs, bytes: usize, rounds: &[Round]) {
+    let bridge: Vec<&Figures> = rounds.iter().map(|r| &r.bridged).collect();
+    let bare: Vec<&Figures> = rounds.iter().map(|r| &r.bare).collect();
     let per_s = |f: &Figures| args.episodes as f64 / f.throughput.as_secs_f64();
-    let mb_per_s = |f: &Figures| per_s(f) * bytes as f64 / 1e6;
     let cpu_us = |f: &Figures| f.ingest_cpu_s * 1e6 / args.episodes as f64;
     println!(
         "\n{} rounds; {} episodes of {} steps a round ({bytes} bytes each on the network), \
@@ -523,16 +600,41 @@ fn print_figures(args: &BridgeBenchArgs, bytes: usize, rounds: &[(Figures, Figur
         args.steps,
         args.samples
     );
-    println!("throughput (median of rounds)   episodes/s      MB/s");
+    println!("throughput (median of rounds)          episodes/s      MB/s");
     let (bridge_rate, bare_rate) = (median(&bridge, per_s), median(&bare, per_s));
+    let across_rate = median_of(
+        rounds
+            .iter()
+            .map(|r| args.episodes as f64 / r.across.as_secs_f64()),
+    );
+    let mb = |rate: f64| rate * bytes as f64 / 1e6;
     println!(
-        "  bare zenoh pair               {bare_rate:>10.0} {:>9.1}",
-        median(&bare, mb_per_s)
+        "  bare zenoh pair, one process         {bare_rate:>10.0} {:>9.1}",
+        mb(bare_rate)
     );
     println!(
-        "  across the bridge             {bridge_rate:>10.0} {:>9.1}   {:.0} % of the bare pair",
-        median(&bridge, mb_per_s),
-        100.0 * bridge_rate / bare_rate
+        "  bare zenoh pair, two processes       {across_rate:>10.0} {:>9.1}",
+        mb(across_rate)
+    );
+    println!(
+        "  across the bridge                    {bridge_rate:>10.0} {:>9.1}   {:.0} % of the \
+         one-process pair, {:.0} % of the two-process pair",
+        mb(bridge_rate),
+        100.0 * bridge_rate / bare_rate,
+        100.0 * bridge_rate / across_rate
+    );
+    let ratios: Vec<String> = rounds
+        .iter()
+        .map(|r| {
+            format!(
+                "{:.0} %",
+                100.0 * r.across.as_secs_f64() / r.bridged.throughput.as_secs_f64()
+            )
+        })
+        .collect();
+    println!(
+        "  the bridge over the two-process pair, round by round: {}",
+        ratios.join(", ")
     );
     println!(
         "  the learner host's bridge: {:.1} µs of CPU an episode while it moved them \
@@ -564,7 +666,11 @@ fn print_figures(args: &BridgeBenchArgs, bytes: usize, rounds: &[(Figures, Figur
 
 /// The median over rounds of `value`.
 fn median(rounds: &[&Figures], value: impl Fn(&Figures) -> f64) -> f64 {
-    let mut values: Vec<f64> = rounds.iter().map(|f| value(f)).collect();
+    median_of(rounds.iter().map(|f| value(f)))
+}
+
+fn median_of(values: impl Iterator<Item = f64>) -> f64 {
+    let mut values: Vec<f64> = values.collect();
     values.sort_by(f64::total_cmp);
     values[values.len() / 2]
 }

@@ -2,12 +2,18 @@
 //! listens and a client that connects, with the bridge's settings ([`crate::network`]) —
 //! moving messages of the bridge's sizes, so that the bridge's figures stand beside what
 //! zenoh alone does with the same bytes in the same run.
+//!
+//! Two pairs: [`BarePair`] has both sessions in one process; [`AcrossProcesses`] has the
+//! router in this process and the client in another ([`serve_orders`], the far end),
+//! which is what the bridge's zenoh part is — the learner host's bridge a router that
+//! receives, a rollout host's a client that publishes, each a process of its own.
 
 use std::time::{Duration, Instant};
 
-use zenoh::Session;
+use gprl_wire::RunId;
+use zenoh::{Session, Wait};
 
-use crate::network::{self, Endpoint, Side, EPISODE_QUEUE};
+use crate::network::{self, Endpoint, Side, CONTROL_QUEUE, EPISODE_QUEUE};
 use crate::BridgeError;
 
 /// How long a measurement waits for one message before it calls zenoh stuck.
@@ -33,7 +39,7 @@ impl BarePair {
         let key = "gprl-bench/bare/throughput";
         let inbox = network::subscriber(&self.router, key.into(), EPISODE_QUEUE)?;
         let outbox = network::publisher(&self.client, key.into())?;
-        warm_up(&outbox, &inbox, bytes)?;
+        warm_up(|| network::put(&outbox, message(0, bytes)), &inbox)?;
         let start = Instant::now();
         std::thread::scope(|scope| {
             let sender = scope.spawn(|| -> Result<(), BridgeError> {
@@ -58,7 +64,7 @@ impl BarePair {
         let key = "gprl-bench/bare/one-way";
         let inbox = network::subscriber(&self.router, key.into(), EPISODE_QUEUE)?;
         let outbox = network::publisher(&self.client, key.into())?;
-        warm_up(&outbox, &inbox, bytes)?;
+        warm_up(|| network::put(&outbox, message(0, bytes)), &inbox)?;
         (0..count)
             .map(|i| {
                 let start = Instant::now();
@@ -91,7 +97,7 @@ impl BarePair {
                 }
             });
             let measured = (|| {
-                warm_up(&outbox, &pongs, bytes)?;
+                warm_up(|| network::put(&outbox, message(0, bytes)), &pongs)?;
                 (0..count)
                     .map(|i| {
                         let start = Instant::now();
@@ -112,6 +118,102 @@ impl BarePair {
     }
 }
 
+/// The router of a pair whose client is another process, the far end ([`serve_orders`]):
+/// this end orders bursts of messages and receives them.
+pub struct AcrossProcesses {
+    _router: Session,
+    inbox: network::Inbox,
+    orders: zenoh::pubsub::Publisher<'static>,
+}
+
+/// The key the far end of bench `run` takes its orders on.
+fn orders_key(run: RunId) -> String {
+    format!("gprl-bench/{run}/orders")
+}
+
+/// The key the far end of bench `run` publishes its bursts on.
+fn burst_key(run: RunId) -> String {
+    format!("gprl-bench/{run}/burst")
+}
+
+/// An order to the far end: `count` messages of `bytes` bytes; a count of 0 ends it.
+fn order(count: u64, bytes: u64) -> Vec<u8> {
+    [count.to_le_bytes(), bytes.to_le_bytes()].concat()
+}
+
+impl AcrossProcesses {
+    /// Listen on `endpoint` (loopback) for a far end that serves bench `run`'s orders
+    /// (start it with the same two, after this).
+    pub fn listen(endpoint: &Endpoint, run: RunId) -> Result<Self, BridgeError> {
+        let router = network::open(&Side::Listen(endpoint.clone()), None)?;
+        let inbox = network::subscriber(&router, burst_key(run), EPISODE_QUEUE)?;
+        let orders = network::publisher(&router, orders_key(run))?;
+        Ok(Self {
+            _router: router,
+            inbox,
+            orders,
+        })
+    }
+
+    /// Have the far end publish `count` messages of `bytes` bytes as fast as its blocking
+    /// publisher allows; the time from the order to the last arrival (the order's own
+    /// trip, one small message, is in it, as the bridge's figure holds the hand-off to
+    /// the bench's worker thread).
+    pub fn throughput(&self, bytes: usize, count: usize) -> Result<Duration, BridgeError> {
+        warm_up(
+            || network::put(&self.orders, order(1, bytes as u64)),
+            &self.inbox,
+        )?;
+        let start = Instant::now();
+        network::put(&self.orders, order(count as u64, bytes as u64))?;
+        for _ in 0..count {
+            receive(&self.inbox)?;
+        }
+        Ok(start.elapsed())
+    }
+
+    /// Tell the far end to exit (it also does once this router is gone).
+    pub fn close(&self) -> Result<(), BridgeError> {
+        network::put(&self.orders, order(0, 0))
+    }
+}
+
+/// The far end of [`AcrossProcesses`], in a process of its own: connect to `endpoint` as
+/// a client, then publish the bursts bench `run` orders with the bridge's settings, until
+/// the order of 0 messages or until the router is gone.
+pub fn serve_orders(endpoint: &Endpoint, run: RunId) -> Result<(), BridgeError> {
+    let client = network::open(&Side::Connect(endpoint.clone()), None)?;
+    let orders = network::subscriber(&client, orders_key(run), CONTROL_QUEUE)?;
+    let outbox = network::publisher(&client, burst_key(run))?;
+    let router_gone = || client.info().routers_zid().wait().next().is_none();
+    loop {
+        let Some(sample) = orders
+            .recv_timeout(Duration::from_secs(1))
+            .map_err(|e| BridgeError::network("receive an order", e))?
+        else {
+            if router_gone() {
+                return Ok(());
+            }
+            continue;
+        };
+        let bytes = sample.payload().to_bytes();
+        let field = |at: usize| {
+            bytes
+                .get(at..at + 8)
+                .and_then(|b| b.try_into().ok())
+                .map(u64::from_le_bytes)
+                .ok_or_else(|| BridgeError::network("read an order", "not 16 bytes"))
+        };
+        let (count, size) = (field(0)?, field(8)?);
+        if count == 0 {
+            return Ok(());
+        }
+        for i in 0..count {
+            network::put(&outbox, message(i, size as usize))?;
+        }
+    }
+}
+
 /// The first byte of the message that ends an echo.
 const LAST: u8 = 0xff;
 
@@ -124,16 +226,15 @@ fn message(number: u64, bytes: usize) -> Vec<u8> {
     out
 }
 
-/// Put messages until one arrives (the route from publisher to subscriber exists), then
-/// take what else arrived.
+/// Send one message (`send_one`) until one arrives (the route from publisher to subscriber
+/// exists), then take what else arrived.
 fn warm_up(
-    outbox: &zenoh::pubsub::Publisher<'_>,
+    send_one: impl Fn() -> Result<(), BridgeError>,
     inbox: &network::Inbox,
-    bytes: usize,
 ) -> Result<(), BridgeError> {
     let deadline = Instant::now() + PATIENCE;
     loop {
-        network::put(outbox, message(0, bytes))?;
+        send_one()?;
         if inbox
             .recv_timeout(Duration::from_millis(50))
             .map_err(|e| BridgeError::network("receive", e))?
