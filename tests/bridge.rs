@@ -609,8 +609,14 @@ fn a_bridge_stopped_for_five_seconds_resumes_and_loses_nothing() {
 
 /// Start a long run with one local worker and one joined host; once episodes cross, kill
 /// the process `victim` picks (given the learner host's run): the learner host stops with
-/// a reason naming it (exit 1), and the joined host stops and cleans up.
-fn a_death_stops_the_run(name: &str, extra: &[&str], victim: impl FnOnce(RunId) -> libc::pid_t) {
+/// a reason naming it (exit 1), and the joined host stops, cleans up, and fails (exit 1)
+/// saying `host_says`.
+fn a_death_stops_the_run(
+    name: &str,
+    extra: &[&str],
+    victim: impl FnOnce(RunId) -> libc::pid_t,
+    host_says: &str,
+) {
     let args = [&["--workers", "1", "--episodes", "100000"][..], extra].concat();
     let listening = ListeningHost::start(name, &args);
     let (host, host_run) = listening.join_and_cross("host");
@@ -621,27 +627,32 @@ fn a_death_stops_the_run(name: &str, extra: &[&str], victim: impl FnOnce(RunId) 
         stderr.contains("died") && stderr.contains("in a run with joined hosts"),
         "{stderr}"
     );
-    // The joined host stops either way: told to by the learner host's stopping bridge,
-    // or seeing it gone.
-    let (_, host_stderr) = host.finish(Duration::from_secs(20));
-    assert!(
-        host_stderr.contains("the run ended") || host_stderr.contains("the learner host is gone"),
-        "{host_stderr}"
-    );
+    let (status, host_stderr) = host.finish(Duration::from_secs(20));
+    assert_eq!(status.code(), Some(1), "{host_stderr}");
+    assert!(host_stderr.contains(host_says), "{host_stderr}");
     assert_left_nothing(listening.run);
     assert_left_nothing(host_run);
 }
 
 #[test]
 fn a_dead_learner_host_bridge_stops_the_run_with_its_reason() {
-    a_death_stops_the_run("bridge-bridge-killed", &[], |run| {
-        bridge_pid(run, "learner").expect("the learner host's bridge")
-    });
+    // Nobody is left to say why: the joined host sees the learner host's bridge go.
+    a_death_stops_the_run(
+        "bridge-bridge-killed",
+        &[],
+        |run| bridge_pid(run, "learner").expect("the learner host's bridge"),
+        "the learner host is gone",
+    );
 }
 
 #[test]
-fn a_death_in_a_deterministic_run_with_joined_hosts_stops_it_with_its_reason() {
-    a_death_stops_the_run("bridge-deterministic-death", &["--deterministic"], |run| {
-        service_pid(run, "worker", 0).expect("the local worker")
-    });
+fn a_death_in_a_deterministic_run_with_joined_hosts_fails_the_joined_host_too() {
+    // The learner host's bridge is alive to tell the joined host that the run failed and
+    // why: `gprl join` must not exit 0 for a run that failed.
+    a_death_stops_the_run(
+        "bridge-deterministic-death",
+        &["--deterministic"],
+        |run| service_pid(run, "worker", 0).expect("the local worker"),
+        "the run failed on the learner host (the worker 0 died",
+    );
 }

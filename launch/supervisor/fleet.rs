@@ -123,10 +123,31 @@ impl<'a> Fleet<'a> {
             .stop_where_within(|role| *role == Role::Bridge, BRIDGE_GRACE)
     }
 
+    /// The run failed (`reason`): stop the bridge so that it tells the rollout hosts the
+    /// run failed, not that it ended (they exit 1 then); nothing when no host joins.
+    #[cfg_attr(not(feature = "bridge"), allow(unused_variables))]
+    pub fn fail_bridge(&mut self, reason: &anyhow::Error) {
+        if self.remote.is_none() {
+            return;
+        }
+        // Without the feature there is no bridge (`--listen` is refused).
+        #[cfg(feature = "bridge")]
+        if let Err(err) = gprl_bridge::status::RunFailure::note(self.out, &format!("{reason:#}")) {
+            eprintln!("warning: the rollout hosts will hear the run ended, not failed: {err}");
+        }
+        let unclean = self.stop_bridge();
+        if !unclean.is_empty() {
+            eprintln!("stopped with the failed run: {}", unclean.join(", "));
+        }
+    }
+
     /// Start the learner and every worker pair; `from` is the update of the checkpoint the
     /// learner continues from (`None`: a fresh start).
     pub fn start_all(&mut self, from: Option<u64>) -> Result<()> {
         if let Some(remote) = &self.remote {
+            // A failure an earlier run in this directory noted is not this run's.
+            #[cfg(feature = "bridge")]
+            gprl_bridge::status::RunFailure::clear(self.out)?;
             let extra = remote.bridge_args(self.config, self.out);
             self.children
                 .spawn(Role::Bridge, "bridge learner", &self.args, &extra)?;

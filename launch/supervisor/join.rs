@@ -6,6 +6,8 @@
 //!
 //! - the learner host says stop: the workers and simulators stop, then the bridge, which
 //!   forwards what they still sent and sends the host's closing report; exit 0;
+//! - the learner host says its run failed (a service died too often there, …): the same
+//!   stop, then exit 1 with the learner host's reason;
 //! - the learner host goes away (its liveliness token lapses: at once when its
 //!   connection closes, after the session lease of 10 s when it falls silent):
 //!   everything stops, the host's files are removed, exit 1;
@@ -108,6 +110,9 @@ pub fn join(args: &JoinArgs) -> Result<()> {
         }
         RunEnd::LearnerGone => {
             bail!("the learner host is gone: stopped this host's services and removed their files")
+        }
+        RunEnd::Failed(reason) => {
+            bail!("the run failed on the learner host ({reason}): stopped this host's services")
         }
     }
 }

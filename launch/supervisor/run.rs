@@ -158,37 +158,44 @@ fn supervise(
     let progress = Progress::new(config.target());
     let mut tally = Tally::default();
     let mut stats: Option<UpdateStats> = resumed.map(|c| c.stats);
-    let mut stopped_by = None;
-    while tally.finished.is_none() {
-        learner_reports.wait(Duration::ZERO, TICK)?;
-        tally.take_reports(&learner_reports)?;
-        tally.take_reports(&worker_reports)?;
-        for exit in fleet.children.reap()? {
-            let replaced = fleet.replace(exit, &mut tally, &learner_reports, &worker_reports);
-            // What the dead reported before they died counts, then the rewind.
-            record_updates(&mut tally, &mut output, Some(&progress), &mut stats)?;
-            match replaced {
-                Ok(Replaced::LearnerWentBackTo(from)) => {
-                    // The learner went back to its checkpoint: so do the metrics.
-                    output.rewind(from.as_ref().map_or(0, |s| s.updates))?;
-                    stats = from;
-                }
-                Ok(Replaced::WorkerPair) => {}
-                Err(err) => {
-                    progress.finish();
-                    return Err(err);
+    // Until the target (or a stop signal, which it returns); a failure on the way is told
+    // to the joined hosts before the children are stopped.
+    let supervised = (|| -> Result<Option<&'static str>> {
+        while tally.finished.is_none() {
+            learner_reports.wait(Duration::ZERO, TICK)?;
+            tally.take_reports(&learner_reports)?;
+            tally.take_reports(&worker_reports)?;
+            for exit in fleet.children.reap()? {
+                let replaced = fleet.replace(exit, &mut tally, &learner_reports, &worker_reports);
+                // What the dead reported before they died counts, then the rewind.
+                record_updates(&mut tally, &mut output, Some(&progress), &mut stats)?;
+                match replaced {
+                    Ok(Replaced::LearnerWentBackTo(from)) => {
+                        // The learner went back to its checkpoint: so do the metrics.
+                        output.rewind(from.as_ref().map_or(0, |s| s.updates))?;
+                        stats = from;
+                    }
+                    Ok(Replaced::WorkerPair) => {}
+                    Err(err) => return Err(err),
                 }
             }
+            record_updates(&mut tally, &mut output, Some(&progress), &mut stats)?;
+            if tally.finished.is_none() && wire_run::stop_requested(&node) {
+                // Stopped before the target: the services stop as at the end (the learner
+                // checkpoints as it goes), and the summary says the run was stopped.
+                return Ok(Some(wire_run::stop_signal().unwrap_or("SIGTERM")));
+            }
         }
-        record_updates(&mut tally, &mut output, Some(&progress), &mut stats)?;
-        if tally.finished.is_none() && wire_run::stop_requested(&node) {
-            // Stopped before the target: the services stop as at the end (the learner
-            // checkpoints as it goes), and the summary says the run was stopped.
-            stopped_by = Some(wire_run::stop_signal().unwrap_or("SIGTERM"));
-            break;
-        }
-    }
+        Ok(None)
+    })();
     progress.finish();
+    let stopped_by = match supervised {
+        Ok(stopped_by) => stopped_by,
+        Err(err) => {
+            fleet.fail_bridge(&err);
+            return Err(err);
+        }
+    };
 
     // iceoryx2 lets a receiver reach a sender's samples only if it looked while the sender
     // was alive: a worker that started late and was stopped before the next look would

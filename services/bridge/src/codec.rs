@@ -264,10 +264,12 @@ pub struct HostReport {
 }
 
 /// A control message to every rollout host of a run.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Control {
     /// The run reached its target: stop the workers, forward what they sent, report, exit.
     Stop,
+    /// The run failed on the learner host (the reason): stop as for `Stop`, and fail.
+    Failed(String),
 }
 
 /// A control message as JSON bytes.

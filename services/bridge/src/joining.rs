@@ -22,10 +22,12 @@ pub struct Membership {
 }
 
 /// How the run ended for a joined host.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub enum RunEnd {
     /// The learner host said stop (the run reached its target).
     Stopped,
+    /// The learner host said its run failed (the reason), and stopped.
+    Failed(String),
     /// The learner host went away (killed, or its network gone) without saying so.
     LearnerGone,
 }
@@ -112,8 +114,10 @@ impl RunWatch {
     /// Whether the run ended (looks, does not wait).
     pub fn ended(&self) -> Result<Option<RunEnd>, BridgeError> {
         for sample in network::take(&self.control, CONTROL_QUEUE)? {
-            if let Ok(Control::Stop) = codec::from_json("control", &sample.payload().to_bytes()) {
-                return Ok(Some(RunEnd::Stopped));
+            match codec::from_json("control", &sample.payload().to_bytes()) {
+                Ok(Control::Stop) => return Ok(Some(RunEnd::Stopped)),
+                Ok(Control::Failed(reason)) => return Ok(Some(RunEnd::Failed(reason))),
+                Err(err) => eprintln!("an unreadable control message: {err}"),
             }
         }
         Ok(self.learner_gone()?.then_some(RunEnd::LearnerGone))

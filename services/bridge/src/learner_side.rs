@@ -2,8 +2,9 @@
 //! run's id, its resolved configuration and free worker numbers, sends the learner's
 //! snapshots to them, and hands their episodes and worker reports to the learner host's
 //! iceoryx2 domain. As it is stopped (SIGTERM, once the learner reached its target) it
-//! tells every rollout host to stop and waits for their closing reports, so that the
-//! counts it writes (`bridge.json`) are final.
+//! tells every rollout host to stop — or that the run failed, when the launcher left
+//! the reason ([`RunFailure`]) — and waits for their closing reports, so that the counts
+//! it writes (`bridge.json`) are final.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
@@ -18,7 +19,7 @@ use zenoh::Wait;
 use crate::codec::{self, Control, HostReport, JoinReply, JoinRequest, Welcome, WorkerCounts};
 use crate::keys::{self, Keys};
 use crate::network::{self, Credentials, Endpoint, Side, CONTROL_QUEUE, EPISODE_QUEUE};
-use crate::status::{BridgeStatus, HostStatus};
+use crate::status::{BridgeStatus, HostStatus, RunFailure};
 use crate::BridgeError;
 
 /// How long a stopping bridge waits for the rollout hosts' closing reports.
@@ -125,6 +126,8 @@ impl LearnerBridge {
         let mut pending: VecDeque<(u32, EpisodeHeader, Sample)> = VecDeque::new();
         let mut latest_snapshot: Option<Vec<u8>> = None;
         let mut closing_since: Option<Instant> = None;
+        // What the rollout hosts are told as this bridge stops.
+        let mut end = Control::Stop;
         let mut last_stop_sent: Option<Instant> = None;
         let mut last_save = Instant::now();
         let mut changed = true;
@@ -344,10 +347,14 @@ impl LearnerBridge {
             // Looked at every 64th turn: the check is a zero sleep, ~60 µs of timer slack.
             if closing_since.is_none() && wire_run::stop_requested_every(node, turn) {
                 closing_since = Some(Instant::now());
+                if let Some(reason) = RunFailure::reason(&self.out) {
+                    eprintln!("bridge: the run failed; telling the rollout hosts");
+                    end = Control::Failed(reason);
+                }
             }
             if let Some(since) = closing_since {
                 if last_stop_sent.is_none_or(|t| t.elapsed() > Duration::from_millis(500)) {
-                    network::put(&control_out, codec::to_json(&Control::Stop))?;
+                    network::put(&control_out, codec::to_json(&end))?;
                     last_stop_sent = Some(Instant::now());
                 }
                 let settled = hosts.values().all(|h| {

@@ -1,6 +1,7 @@
 //! What a learner host's bridge knows about the rollout hosts, written to `bridge.json`
 //! in the run's directory (atomically) while it runs and as it stops; the launcher puts
-//! its `hosts` list into `summary.json`.
+//! its `hosts` list into `summary.json`. And the other way, [`RunFailure`]: the launcher
+//! leaves the reason a run failed for its bridge, which tells the rollout hosts.
 
 use std::path::Path;
 
@@ -66,6 +67,42 @@ impl BridgeStatus {
     }
 }
 
+/// Why the learner host's run failed, in the file `run_failed` of the run's directory:
+/// the launcher writes it before it stops the bridge, and the stopping bridge tells every
+/// rollout host that the run failed instead of that it ended (their `gprl join` exits 1).
+pub struct RunFailure;
+
+impl RunFailure {
+    /// The file in the run's directory.
+    pub const FILE: &'static str = "run_failed";
+
+    /// Leave `reason` for the bridge that is about to be stopped.
+    pub fn note(dir: &Path, reason: &str) -> Result<(), BridgeError> {
+        let path = dir.join(Self::FILE);
+        std::fs::write(&path, reason).map_err(|source| BridgeError::Io {
+            action: format!("write {}", path.display()),
+            source,
+        })
+    }
+
+    /// Remove what an earlier run in the same directory left (a resumed run starts clean).
+    pub fn clear(dir: &Path) -> Result<(), BridgeError> {
+        let path = dir.join(Self::FILE);
+        match std::fs::remove_file(&path) {
+            Err(source) if source.kind() != std::io::ErrorKind::NotFound => Err(BridgeError::Io {
+                action: format!("remove {}", path.display()),
+                source,
+            }),
+            _ => Ok(()),
+        }
+    }
+
+    /// The reason the run failed, if the launcher left one.
+    pub fn reason(dir: &Path) -> Option<String> {
+        std::fs::read_to_string(dir.join(Self::FILE)).ok()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -86,5 +123,19 @@ mod tests {
         status.save(dir.path()).unwrap();
         assert_eq!(BridgeStatus::load(dir.path()).unwrap(), status);
         assert!(!dir.path().join("bridge.json.tmp").exists());
+    }
+
+    #[test]
+    fn a_failure_is_noted_read_and_cleared() {
+        let dir = tempfile::tempdir().unwrap();
+        assert_eq!(RunFailure::reason(dir.path()), None);
+        RunFailure::clear(dir.path()).unwrap();
+        RunFailure::note(dir.path(), "the worker 0 died").unwrap();
+        assert_eq!(
+            RunFailure::reason(dir.path()).as_deref(),
+            Some("the worker 0 died")
+        );
+        RunFailure::clear(dir.path()).unwrap();
+        assert_eq!(RunFailure::reason(dir.path()), None);
     }
 }
