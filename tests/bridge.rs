@@ -325,12 +325,27 @@ fn a_host_without_the_credentials_is_refused() {
 fn kill_host(launcher: &mut Child, run: RunId) {
     // SAFETY: kill has no memory-safety preconditions; these are this test's processes.
     unsafe { libc::kill(launcher.id() as libc::pid_t, libc::SIGSTOP) };
-    for pid in processes_of_run(&run.to_string()) {
+    for pid in processes_of_domain(run) {
         // SAFETY: as above.
         unsafe { libc::kill(pid, libc::SIGKILL) };
     }
     let _ = launcher.kill();
     let _ = launcher.wait();
+}
+
+/// The processes of domain `run` (`--run-id RUN`): not a rollout host's bridge, which
+/// names the learner host's run in `--learner-run` but belongs to its own host.
+fn processes_of_domain(run: RunId) -> Vec<libc::pid_t> {
+    let id = run.to_string();
+    processes_of_run(&id)
+        .into_iter()
+        .filter(|pid| {
+            let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+            let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
+            args.windows(2)
+                .any(|pair| pair[0] == b"--run-id" && pair[1] == id.as_bytes())
+        })
+        .collect()
 }
 
 /// The hosts of the learner host's `bridge.json` (none while it is not written).
