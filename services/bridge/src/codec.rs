@@ -453,5 +453,13 @@ mod tests {
         let back: HostReport = from_json("report", &to_json(&report)).unwrap();
         assert_eq!(back, report);
         assert!(from_json::<HostReport>("report", b"{\"host\": -1}").is_err());
+        // A host of the same network format reads a failed run's reason, and `Stop` is
+        // the bare word it always was on the network.
+        let failed = Control::Failed("the worker 0 died".into());
+        assert_eq!(
+            from_json::<Control>("control", &to_json(&failed)).unwrap(),
+            failed
+        );
+        assert_eq!(to_json(&Control::Stop), b"\"Stop\"");
     }
 }
