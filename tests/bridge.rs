@@ -325,12 +325,27 @@ fn a_host_without_the_credentials_is_refused() {
 fn kill_host(launcher: &mut Child, run: RunId) {
     // SAFETY: kill has no memory-safety preconditions; these are this test's processes.
     unsafe { libc::kill(launcher.id() as libc::pid_t, libc::SIGSTOP) };
-    for pid in processes_of_run(&run.to_string()) {
+    for pid in processes_of_domain(run) {
         // SAFETY: as above.
         unsafe { libc::kill(pid, libc::SIGKILL) };
     }
     let _ = launcher.kill();
     let _ = launcher.wait();
+}
+
+/// The processes of domain `run` (`--run-id RUN`): not a rollout host's bridge, which
+/// names the learner host's run in `--learner-run` but belongs to its own host.
+fn processes_of_domain(run: RunId) -> Vec<libc::pid_t> {
+    let id = run.to_string();
+    processes_of_run(&id)
+        .into_iter()
+        .filter(|pid| {
+            let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+            let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
+            args.windows(2)
+                .any(|pair| pair[0] == b"--run-id" && pair[1] == id.as_bytes())
+        })
+        .collect()
 }
 
 /// The hosts of the learner host's `bridge.json` (none while it is not written).
@@ -609,8 +624,14 @@ fn a_bridge_stopped_for_five_seconds_resumes_and_loses_nothing() {
 
 /// Start a long run with one local worker and one joined host; once episodes cross, kill
 /// the process `victim` picks (given the learner host's run): the learner host stops with
-/// a reason naming it (exit 1), and the joined host stops and cleans up.
-fn a_death_stops_the_run(name: &str, extra: &[&str], victim: impl FnOnce(RunId) -> libc::pid_t) {
+/// a reason naming it (exit 1), and the joined host stops, cleans up, and fails (exit 1)
+/// saying `host_says`.
+fn a_death_stops_the_run(
+    name: &str,
+    extra: &[&str],
+    victim: impl FnOnce(RunId) -> libc::pid_t,
+    host_says: &str,
+) {
     let args = [&["--workers", "1", "--episodes", "100000"][..], extra].concat();
     let listening = ListeningHost::start(name, &args);
     let (host, host_run) = listening.join_and_cross("host");
@@ -621,27 +642,32 @@ fn a_death_stops_the_run(name: &str, extra: &[&str], victim: impl FnOnce(RunId) 
         stderr.contains("died") && stderr.contains("in a run with joined hosts"),
         "{stderr}"
     );
-    // The joined host stops either way: told to by the learner host's stopping bridge,
-    // or seeing it gone.
-    let (_, host_stderr) = host.finish(Duration::from_secs(20));
-    assert!(
-        host_stderr.contains("the run ended") || host_stderr.contains("the learner host is gone"),
-        "{host_stderr}"
-    );
+    let (status, host_stderr) = host.finish(Duration::from_secs(20));
+    assert_eq!(status.code(), Some(1), "{host_stderr}");
+    assert!(host_stderr.contains(host_says), "{host_stderr}");
     assert_left_nothing(listening.run);
     assert_left_nothing(host_run);
 }
 
 #[test]
 fn a_dead_learner_host_bridge_stops_the_run_with_its_reason() {
-    a_death_stops_the_run("bridge-bridge-killed", &[], |run| {
-        bridge_pid(run, "learner").expect("the learner host's bridge")
-    });
+    // Nobody is left to say why: the joined host sees the learner host's bridge go.
+    a_death_stops_the_run(
+        "bridge-bridge-killed",
+        &[],
+        |run| bridge_pid(run, "learner").expect("the learner host's bridge"),
+        "the learner host is gone",
+    );
 }
 
 #[test]
-fn a_death_in_a_deterministic_run_with_joined_hosts_stops_it_with_its_reason() {
-    a_death_stops_the_run("bridge-deterministic-death", &["--deterministic"], |run| {
-        service_pid(run, "worker", 0).expect("the local worker")
-    });
+fn a_death_in_a_deterministic_run_with_joined_hosts_fails_the_joined_host_too() {
+    // The learner host's bridge is alive to tell the joined host that the run failed and
+    // why: `gprl join` must not exit 0 for a run that failed.
+    a_death_stops_the_run(
+        "bridge-deterministic-death",
+        &["--deterministic"],
+        |run| service_pid(run, "worker", 0).expect("the local worker"),
+        "the run failed on the learner host (the worker 0 died",
+    );
 }

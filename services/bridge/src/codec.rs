@@ -267,10 +267,12 @@ pub struct HostReport {
 }
 
 /// A control message to every rollout host of a run.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Control {
     /// The run reached its target: stop the workers, forward what they sent, report, exit.
     Stop,
+    /// The run failed on the learner host (the reason): stop as for `Stop`, and fail.
+    Failed(String),
 }
 
 /// A control message as JSON bytes.
@@ -455,5 +457,13 @@ mod tests {
         let back: HostReport = from_json("report", &to_json(&report)).unwrap();
         assert_eq!(back, report);
         assert!(from_json::<HostReport>("report", b"{\"host\": -1}").is_err());
+        // A host of the same network format reads a failed run's reason, and `Stop` is
+        // the bare word it always was on the network.
+        let failed = Control::Failed("the worker 0 died".into());
+        assert_eq!(
+            from_json::<Control>("control", &to_json(&failed)).unwrap(),
+            failed
+        );
+        assert_eq!(to_json(&Control::Stop), b"\"Stop\"");
     }
 }
