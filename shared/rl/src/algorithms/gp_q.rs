@@ -22,8 +22,7 @@
 //!
 //! Inputs: the state scaled to the unit box, then the action, either as a/(n−1) ∈ [0, 1]
 //! with an SE factor (correlated actions) or as its index with a kernel that is 1 on equal
-//! actions and ρ otherwise (ρ = 0: independent actions; ρ > 0: a part shared by all
-//! actions plus one of each action's own). The zero prior mean is optimistic
+//! actions and 0 otherwise (independent actions). The zero prior mean is optimistic
 //! against −1 step rewards, which is what explores; ε-greedy (the paper's, with a decay per
 //! episode), optimistic UCB and Thompson sampling on the GP's predictive variance are the
 //! alternatives. `prior_mean` moves the prior: an unvisited pair is then worth that much,
@@ -60,13 +59,6 @@ pub enum ActionCoupling {
     Correlated,
     /// One GP per action sharing the basis and hyperparameters (kernel 0 across actions).
     Independent,
-    /// k_s(s, s')·(ρ + (1 − ρ)·[a = a']) with ρ = `action_correlation`: a part common to
-    /// all actions (prior variance ρ·`signal_var`) plus one of each action's own
-    /// ((1 − ρ)·`signal_var`), every pair of different actions alike. It is the product
-    /// k_s·(c + δ_a) scaled to `signal_var`, c = ρ/(1 − ρ): unlike `correlated`, whose
-    /// action-specific share is set by the distance between actions, the share is its
-    /// own parameter.
-    Shared,
 }
 
 /// How the actor explores during training.
@@ -119,9 +111,6 @@ pub struct Config {
     pub action_kernel: ActionCoupling,
     /// SE lengthscale on the action input a/(n−1) when `action_kernel = "correlated"`.
     pub action_lengthscale: f64,
-    /// ρ ∈ [0, 1) when `action_kernel = "shared"`: the prior correlation of two different
-    /// actions' values in the same state.
-    pub action_correlation: f64,
     /// `bounds` (the state scaled to the unit box) or `none` (the state as it is).
     pub state_scaling: StateScaling,
     /// SE lengthscales on the (scaled) state, one per state dimension (a single value
@@ -165,7 +154,6 @@ impl Default for Config {
             backward_replay: true,
             action_kernel: ActionCoupling::Correlated,
             action_lengthscale: 1.0,
-            action_correlation: 0.9,
             state_scaling: StateScaling::Bounds,
             lengthscales: vec![0.07],
             signal_var: 1.0,
@@ -205,12 +193,6 @@ impl Config {
             1.0,
         )?;
         check_positive("algorithm.action_lengthscale", self.action_lengthscale)?;
-        check_range(
-            "algorithm.action_correlation",
-            self.action_correlation,
-            0.0,
-            1.0 - f64::EPSILON,
-        )?;
         if self.lengthscales.is_empty() {
             return Err(ConfigError::new(
                 "algorithm.lengthscales",
@@ -337,7 +319,6 @@ impl QModel {
         let action_kernel = match config.action_kernel {
             ActionCoupling::Correlated => ActionKernel::continuous(vec![config.action_lengthscale]),
             ActionCoupling::Independent => ActionKernel::discrete(0.0),
-            ActionCoupling::Shared => ActionKernel::discrete(config.action_correlation),
         }
         .map_err(kernel_error)?;
         let sparsity = Sparsity::Budget {
@@ -372,7 +353,7 @@ impl QModel {
         };
         x.push(match self.config.action_kernel {
             ActionCoupling::Correlated => action as f64 / (self.actions - 1) as f64,
-            ActionCoupling::Independent | ActionCoupling::Shared => action as f64,
+            ActionCoupling::Independent => action as f64,
         });
         x
     }
@@ -810,31 +791,6 @@ mod tests {
     }
 
     #[test]
-    fn a_shared_action_kernel_moves_every_other_action_by_the_same_share() {
-        let config = Config {
-            action_kernel: ActionCoupling::Shared,
-            action_correlation: 0.8,
-            prior_mean: -30.0,
-            return_steps: 1,
-            forgetting: 1.0,
-            ..Config::default()
-        };
-        let mut model = QModel::new(&config, &env()).unwrap();
-        let episode = episode(&[-1.0], false);
-        model.update_pair(&Steps::of(&episode), 0, false).unwrap();
-        // Pushing right (2) was seen at s_0; the other two actions there follow it by ρ,
-        // alike, where the correlated kernel would move the neighbour (1) more than the
-        // far action (0).
-        let deviation: Vec<f64> = model.values(&[-0.5, 0.0]).iter().map(|q| q + 30.0).collect();
-        // The label −1 + γ·(−30) is 0.7 below the prior; one observation with k* = σ0² = 1
-        // moves the seen pair half way.
-        assert!((deviation[2] + 0.35).abs() < 1e-9, "{deviation:?}");
-        for other in [0, 1] {
-            assert!((deviation[other] - 0.8 * deviation[2]).abs() < 1e-12, "{deviation:?}");
-        }
-    }
-
-    #[test]
     fn terminal_pairs_do_not_bootstrap() {
         let config = Config {
             return_steps: 3,
@@ -1103,13 +1059,6 @@ mod tests {
                     ..Config::default()
                 },
                 "algorithm.noise_var",
-            ),
-            (
-                Config {
-                    action_correlation: 1.0,
-                    ..Config::default()
-                },
-                "algorithm.action_correlation",
             ),
             (
                 Config {
