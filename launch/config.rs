@@ -55,8 +55,9 @@ pub struct RunSettings {
     /// enters (0 or 1). With 1 every snapshot also allots the next version's batch, and a
     /// worker whose share is started goes on with it, with the policy it holds: it never
     /// waits for the update; such an episode enters with capped importance weights
-    /// (`algorithm.policy.importance_cap`).
-    #[serde(default)]
+    /// (`algorithm.policy.importance_cap`). With 0 a run without faults in which no slot
+    /// moved learns exactly what the in-process loop learns.
+    #[serde(default = "one")]
     pub policy_lag: u32,
     /// Checkpoint the learner every this many updates (0: only at the end of the run).
     #[serde(default = "ten")]

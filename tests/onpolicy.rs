@@ -20,9 +20,10 @@ const WAIT: Duration = Duration::from_secs(60);
 
 /// REINFORCE on the pole, E = 6 over 3 workers (shares of 2 each), worker 2's
 /// environment sleeping 2 ms a step: ~20 times slower than the others at the start.
-/// Nobody takes over its slots: each worker collects its share.
+/// Nobody takes over its slots and nobody goes on with the next batch: each worker
+/// collects its share.
 const SLOW_WORKER: &str = "[run]\nenv = \"pole\"\nalgorithm = \"reinforce\"\nseed = 3\n\
-                           steps = 8\nworkers = 3\ntake_over_slots = false\n\
+                           steps = 8\nworkers = 3\ntake_over_slots = false\npolicy_lag = 0\n\
                            [algorithm]\nepisodes_per_step = 6\n\
                            [evaluation]\nepisodes = 2\n[simulator]\nstep_cost_us = 2000\n\
                            step_cost_mode = \"sleep\"\nstep_cost_workers = [2]\n";
@@ -53,7 +54,7 @@ fn a_slow_worker_still_collects_its_share_of_every_update_and_nothing_is_stale()
 fn with_a_policy_lag_the_fast_workers_go_on_and_their_episodes_enter_the_next_batch() {
     let scratch = Scratch::new("onpolicy-lag");
     let out = scratch.path("run");
-    let lagged = SLOW_WORKER.replace("[algorithm]", "policy_lag = 1\n[algorithm]");
+    let lagged = SLOW_WORKER.replace("policy_lag = 0", "policy_lag = 1");
     let (summary, run) = run_every_episode_learned(&scratch, &lagged, &out, 8, 6);
     // Update u learned from the batch of version u − 1: episodes of that version and,
     // started ahead by a worker done with its share, of the one before; never older.
@@ -194,10 +195,11 @@ fn a_worker_killed_mid_share_has_the_share_written_off_and_the_run_finishes() {
     assert_eq!(count(&summary, "worker_restarts"), 1, "{summary}");
     assert_eq!(count(&summary, "gradient_steps"), 5, "{summary}");
     assert_eq!(count(&summary, "episodes"), 5 * 4, "{summary}");
-    // The whole share of the killed incarnation, whether its episodes had arrived or not:
-    // 2, or 1 when worker 0 had taken over the slot it had not started yet.
+    // The whole share of the killed incarnation in the open batch, whether its episodes
+    // had arrived or not: 2, or 1 when worker 0 had taken over the slot it had not started
+    // yet; and its share of the batch allotted ahead (2) unless it had finished it.
     let written_off = count(&summary, "written_off_episodes");
-    assert!((1..=2).contains(&written_off), "{summary}");
+    assert!((1..=4).contains(&written_off), "{summary}");
     assert_eq!(count(&summary, "stale_episodes"), 0, "{summary}");
     // A worker killed between sending an episode and reporting it is one short.
     let published = count(&summary, "episodes_published");
@@ -224,7 +226,7 @@ fn learned(preset: &str, out: &std::path::Path, args: &[&str]) -> Vec<f64> {
 }
 
 #[test]
-fn without_faults_the_allotment_collects_what_the_inprocess_loop_does() {
+fn without_faults_or_lag_the_allotment_collects_what_the_inprocess_loop_does() {
     let scratch = Scratch::new("onpolicy-same");
     for algorithm in ["reinforce", "gp-reinforce"] {
         let text = format!(
@@ -245,7 +247,18 @@ fn without_faults_the_allotment_collects_what_the_inprocess_loop_does() {
         for (envs, take_over) in [("1", "false"), ("3", "false"), ("1", "true")] {
             let out = scratch.path(&format!("{algorithm}-services-{envs}-{take_over}"));
             let set = format!("run.take_over_slots={take_over}");
-            let multi = learned(&preset, &out, &["--envs-per-worker", envs, "--set", &set]);
+            let multi = learned(
+                &preset,
+                &out,
+                &[
+                    "--envs-per-worker",
+                    envs,
+                    "--set",
+                    &set,
+                    "--set",
+                    "run.policy_lag=0",
+                ],
+            );
             let summary = summary(&out);
             assert_eq!(count(&summary, "stale_episodes"), 0);
             assert_eq!(

@@ -218,7 +218,7 @@ echo "soak: the launcher exited with status $status after $(( $(date +%s) - star
 } > "$out/leftovers.txt" || true
 
 python3 - "$out" "$status" "$target_kind" "$target" <<'EOF' | tee "$out/report.txt"
-import csv, json, math, sys
+import csv, json, math, sys, tomllib
 from collections import defaultdict
 out, status, target_kind, target = sys.argv[1], int(sys.argv[2]), sys.argv[3], int(sys.argv[4])
 rows = list(csv.DictReader(open(f"{out}/samples.csv")))
@@ -295,8 +295,11 @@ check("every update has exactly one metrics row",
 versions = [(int(r["step"]), int(r["oldest_policy_version"]), int(r["newest_policy_version"]))
             for r in metrics if r.get("oldest_policy_version")]
 if summary["algorithm"] in ("reinforce", "gp-reinforce"):
-    mixed = [v for v in versions if not v[1] == v[2] == v[0] - 1]
-    check("no update used episodes of two versions, or of another than the one before it",
+    # With run.policy_lag = 1 an update may also learn from the version before that one
+    # (episodes started ahead, corrected by their importance weights).
+    lag = tomllib.load(open(f"{out}/run/config.toml", "rb"))["run"].get("policy_lag", 1)
+    mixed = [v for v in versions if not (v[0] - 1 - lag <= v[1] <= v[2] == v[0] - 1)]
+    check(f"no update used episodes older than {lag} version(s) before the one before it",
           bool(versions) and not mixed,
           f"{len(versions)} rows with versions, {len(mixed)} otherwise"
           + (f", first: update {mixed[0][0]} used versions {mixed[0][1]}-{mixed[0][2]}"

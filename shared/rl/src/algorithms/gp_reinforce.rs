@@ -34,7 +34,7 @@ use crate::algorithm::{
 };
 use crate::driver::UpdateStats;
 use crate::algorithms::reinforce::{
-    baselined_returns, correct_for_lag, check_env, policy_gradient, take_step, Baseline, Features, GaussianPolicy,
+    baselined_returns, check_env, lag_corrected_gradient, take_step, Baseline, Features, GaussianPolicy,
     PolicyActor, PolicyConfig,
 };
 use crate::config::{check_positive, check_range, ConfigError};
@@ -225,7 +225,7 @@ pub struct GpReinforce {
     /// Basis size of the last critic.
     last_basis: usize,
     /// The policy before the last step: lagged episodes were collected with it (see
-    /// [`correct_for_lag`]). Not checkpointed: a restarted learner's first batches hold no
+    /// [`lag_corrected_gradient`]). Not checkpointed: a restarted learner's first batches hold no
     /// lagged episode.
     #[serde(skip)]
     previous: Option<GaussianPolicy>,
@@ -477,7 +477,7 @@ impl GpReinforce {
         rng: &mut dyn RngCore,
     ) -> Result<Vec<f64>, LearnError> {
         let critiques = self.critique(episodes, rng)?;
-        let mut weights: Vec<Vec<f64>> = match self.config.form {
+        let weights: Vec<Vec<f64>> = match self.config.form {
             Form::Advantage => critiques
                 .iter()
                 .map(|c| c.q_m.iter().zip(&c.value).map(|(q, v)| q - v).collect())
@@ -487,15 +487,14 @@ impl GpReinforce {
                 baselined_returns(&q_m, self.config.baseline)
             }
         };
-        correct_for_lag(
+        Ok(lag_corrected_gradient(
             &self.policy,
             self.previous.as_ref(),
             self.steps,
+            &self.config.policy,
             episodes,
-            &mut weights,
-            self.config.policy.importance_cap,
-        );
-        Ok(policy_gradient(&self.policy, episodes, &weights))
+            weights,
+        ))
     }
 }
 

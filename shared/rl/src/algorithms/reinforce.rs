@@ -392,6 +392,21 @@ pub fn correct_for_lag(
     corrected
 }
 
+/// The batch's gradient of `policy` at version `version` from its step weights, the
+/// weights of the episodes lagging one version corrected first ([`correct_for_lag`], with
+/// `config`'s cap; `previous` is the policy of version `version − 1`).
+pub fn lag_corrected_gradient(
+    policy: &GaussianPolicy,
+    previous: Option<&GaussianPolicy>,
+    version: u64,
+    config: &PolicyConfig,
+    episodes: &[Episode],
+    mut weights: Vec<Vec<f64>>,
+) -> Vec<f64> {
+    correct_for_lag(policy, previous, version, episodes, &mut weights, config.importance_cap);
+    policy_gradient(policy, episodes, &weights)
+}
+
 /// Move `policy` along `gradient` (over [w, log σ]) as `config` says, then set σ for
 /// gradient step `next_step` (its schedule, or the learned log σ).
 pub fn take_step(
@@ -585,16 +600,15 @@ impl Reinforce {
             .iter()
             .map(|e| returns_to_go(&e.rewards, gamma))
             .collect();
-        let mut weights = baselined_returns(&returns, self.config.baseline);
-        correct_for_lag(
+        let weights = baselined_returns(&returns, self.config.baseline);
+        lag_corrected_gradient(
             &self.policy,
             self.previous.as_ref(),
             self.steps,
+            &self.config.policy,
             episodes,
-            &mut weights,
-            self.config.policy.importance_cap,
-        );
-        policy_gradient(&self.policy, episodes, &weights)
+            weights,
+        )
     }
 }
 
