@@ -77,7 +77,7 @@ const TRUTH_SEED: u64 = 999_999;
 
 /// One gradient estimator.
 enum Estimator {
-    Reinforce(Reinforce),
+    Reinforce(Box<Reinforce>),
     Gp(Box<GpReinforce>),
 }
 
@@ -91,7 +91,7 @@ impl Estimator {
         Ok(match config.algorithm {
             AlgorithmConfig::Reinforce(c) => {
                 let e = c.episodes_per_step;
-                (Self::Reinforce(Reinforce::new(&c, env)?), e)
+                (Self::Reinforce(Box::new(Reinforce::new(&c, env)?)), e)
             }
             AlgorithmConfig::GpReinforce(c) => {
                 let e = c.episodes_per_step;

@@ -155,8 +155,9 @@ enum Queue {
     Arrival(VecDeque<Episode>, usize),
     /// Schedule order: keyed by global episode index.
     Scheduled(Schedule, BTreeMap<u64, Episode>),
-    /// On-policy: the episodes allotted with the version published last.
-    Allotted(Allotment),
+    /// On-policy: the episodes allotted with the version published last (boxed: two
+    /// open batches are large beside the other queues).
+    Allotted(Box<Allotment>),
 }
 
 impl Queue {
@@ -234,13 +235,13 @@ pub fn learn<L: Learner>(
         // A restarted learner publishes version numbers its predecessor used: the epoch
         // tells their allotments apart. Never 0, the epoch of a run without allotments.
         let epoch = RunId::fresh().0 | 1;
-        Queue::Allotted(Allotment::new(
+        Queue::Allotted(Box::new(Allotment::new(
             epoch,
             options.workers,
             batching.episodes_per_update,
             options.take_over_slots,
             options.policy_lag,
-        ))
+        )))
     } else {
         Queue::Arrival(VecDeque::new(), batching.episodes_per_update)
     };
