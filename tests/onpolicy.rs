@@ -57,14 +57,14 @@ fn with_a_policy_lag_the_fast_workers_go_on_and_their_episodes_enter_the_next_ba
     let lagged = SLOW_WORKER.replace("policy_lag = 0", "policy_lag = 1");
     let (summary, run) = run_every_episode_learned(&scratch, &lagged, &out, 8, 6);
     // Update u learned from the batch of version u − 1: episodes of that version and,
-    // started ahead by a worker done with its share, of the one before; never older.
+    // started ahead by a worker done with its share, of the one before (all of them, when
+    // every worker got there before the version); never older, never newer.
     let oldest = metrics_column(&out, "oldest_policy_version");
     let newest = metrics_column(&out, "newest_policy_version");
     let steps = metrics_column(&out, "step");
     for ((step, old), new) in steps.iter().zip(&oldest).zip(&newest) {
-        assert_eq!(*new, step - 1, "update {step}");
         assert!(
-            *old + 2 >= *step && old <= new,
+            *old + 2 >= *step && old <= new && *new < *step,
             "update {step}: {old}..{new}"
         );
     }

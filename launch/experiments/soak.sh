@@ -298,7 +298,8 @@ if summary["algorithm"] in ("reinforce", "gp-reinforce"):
     # With run.policy_lag = 1 an update may also learn from the version before that one
     # (episodes started ahead, corrected by their importance weights).
     lag = tomllib.load(open(f"{out}/run/config.toml", "rb"))["run"].get("policy_lag", 1)
-    mixed = [v for v in versions if not (v[0] - 1 - lag <= v[1] <= v[2] == v[0] - 1)]
+    # (A batch may then be all lagged: its newest episode one version back too.)
+    mixed = [v for v in versions if not (v[0] - 1 - lag <= v[1] <= v[2] <= v[0] - 1)]
     check(f"no update used episodes older than {lag} version(s) before the one before it",
           bool(versions) and not mixed,
           f"{len(versions)} rows with versions, {len(mixed)} otherwise"
