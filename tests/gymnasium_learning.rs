@@ -119,6 +119,7 @@ fn inverted_pendulum_gp_reinforce_reaches_950_within_25_gradient_steps() {
 fn mountaincar_gp_q_reaches_the_goal_within_110_steps_from_episode_50() {
     let scratch = Scratch::new("gym-learn-mountaincar");
     let out = scratch.path("seed1");
+    // Under gymnasium's own 200-step limit, with the refits of the first 100 episodes.
     run("gym-mountaincar-gp-q", 1, &out, &["--episodes", "100"]);
     let evaluations = evaluations(&out, "episodes");
     // −1 per step: a greedy return of −110 is a mean of 110 steps to the goal.

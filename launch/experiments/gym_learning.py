@@ -197,15 +197,22 @@ def mountaincar(args):
     final = [e[-1][1] for e in whole]
     failures = ", ".join(f"{seed}: {c}" for seed, c in enumerate(first_over, args.first_seed)
                          if c)
+    # Env steps at episodes 50 and 500 (means over the seeds that got there).
+    env_steps = {at: [int(r["env_steps"]) for rows in results for r in rows
+                      if int(r["episodes"]) == at] for at in (50, 500)}
+    steps = " / ".join(f"{statistics.fmean(v) / 1000:.1f}k" if v else "-"
+                       for v in env_steps.values())
     print(f"| seeds ≤ {limit} at every evaluation, 50–500 | first evaluation > {limit} "
-          "(seed: episode) | worst evaluation per seed: mean (max) | evaluations > "
-          f"{limit} | greedy steps @500 (mean) | command |")
-    print("|---|---|---|---|---|---|")
-    summary = (f"{statistics.fmean(worst):.1f} ({max(worst):.1f})" if len(whole) == len(per_seed)
+          "(seed: episode) | worst evaluation per seed: min–max (mean) | evaluations > "
+          f"{limit} | greedy steps @500 (mean) | env steps @50 / @500 (mean) | command |")
+    print("|---|---|---|---|---|---|---|")
+    mean_final = f"{statistics.fmean(final):.1f}" if len(whole) == len(per_seed) else "-"
+    summary = (f"{min(worst):.1f}–{max(worst):.1f} ({statistics.fmean(worst):.1f})"
+               if len(whole) == len(per_seed)
                else "(screened: runs stopped at their first failure)")
     print(f"| {sum(passed)}/{args.seeds} | {failures or '-'} | {summary} | "
           f"{overs if len(whole) == len(per_seed) else '-'} | "
-          f"{statistics.fmean(final) if len(whole) == len(per_seed) else '-'} | "
+          f"{mean_final} | {steps} | "
           f"`{command_line(preset, budget, args.set)}` |")
     print("per seed worst:", worst, file=sys.stderr)
 

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 /// The first bytes of every checkpoint file.
 const MAGIC: &[u8; 8] = b"GPRLCKPT";
 /// Bumped whenever the body's layout changes; older files are refused, not misread.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 /// Magic, version (u32), body length (u64), CRC-32 (u32), all little-endian.
 pub const HEADER_LEN: usize = 8 + 4 + 8 + 4;
 

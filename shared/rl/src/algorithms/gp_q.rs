@@ -28,6 +28,17 @@
 //! alternatives. `prior_mean` moves the prior: an unvisited pair is then worth that much,
 //! which tempers the optimism where the values are near 0 (next to the goal).
 //!
+//! **Fitted-Q refits** (`refit_every`, off by default): the learner keeps a uniform
+//! sample of `refit_memory` of the episodes it has learned and, every `refit_every`
+//! episodes, recomputes every kept pair's m-step return from the current GP and replaces
+//! α and C by the GP fitted to those targets on the current basis (`OnlineGp::refit`),
+//! `refit_sweeps` times over. The online GP weighs each target as it was when folded in,
+//! however stale; the refit weighs every kept pair with today's bootstrap. With
+//! `refit_until` the refits end after that many episodes and the kept episodes are let
+//! go: refits make the first episodes count (a GP that has seen little gains most from
+//! fresh targets), while refitting for the whole run lets a path of low values, consistent
+//! with its own bootstrapped labels, persist (docs/gymnasium.md measures both).
+//!
 //! Split: during an episode the actor applies the online updates (the pair t − m once
 //! step t is seen, the rest at the end) to its own copy of the GP and acts on it; when the
 //! episode arrives the learner repeats the same updates on its authoritative GP with the
@@ -141,6 +152,18 @@ pub struct Config {
     /// The rewards as the GP learns them (`[algorithm.reward]`; default: as the
     /// environment pays them).
     pub reward: RewardTransform,
+    /// Every this many learned episodes, refit the GP to the kept pairs' m-step returns
+    /// recomputed from it (fitted Q); 0: never.
+    pub refit_every: usize,
+    /// The most episodes the learner keeps for the refits: a uniform sample of all it
+    /// has learned (reservoir sampling).
+    pub refit_memory: usize,
+    /// Fitted-Q sweeps per refit: each recomputes the targets from the GP the previous
+    /// one fitted.
+    pub refit_sweeps: usize,
+    /// Refit only during the first this many learned episodes, then let the kept
+    /// episodes go and learn online alone (0: refit for the whole run).
+    pub refit_until: u64,
 }
 
 impl Default for Config {
@@ -167,6 +190,10 @@ impl Default for Config {
             ucb_bonus: 1.0,
             thompson_scale: 1.0,
             reward: RewardTransform::default(),
+            refit_every: 0,
+            refit_memory: 200,
+            refit_sweeps: 1,
+            refit_until: 0,
         }
     }
 }
@@ -222,6 +249,16 @@ impl Config {
         check_range("algorithm.ucb_bonus", self.ucb_bonus, 0.0, 1e6)?;
         check_range("algorithm.thompson_scale", self.thompson_scale, 0.0, 1e6)?;
         self.reward.validate("algorithm.reward")?;
+        if self.refit_every > 0 {
+            for (key, value) in [
+                ("algorithm.refit_memory", self.refit_memory),
+                ("algorithm.refit_sweeps", self.refit_sweeps),
+            ] {
+                if value == 0 {
+                    return Err(ConfigError::new(key, "must be at least 1 with refits on"));
+                }
+            }
+        }
         if !(self.online_updates || self.backward_replay) {
             return Err(ConfigError::new(
                 "algorithm.online_updates",
@@ -382,13 +419,9 @@ impl QModel {
         q_pred + self.config.learning_rate * (q_m - q_pred)
     }
 
-    /// Fold in the pair `t` of `steps`: its m-step return, label and GP update.
-    fn update_pair(
-        &mut self,
-        steps: &Steps<'_>,
-        t: usize,
-        terminated: bool,
-    ) -> Result<(), GpError> {
+    /// The GP input of the pair `t` of `steps` and its label relative to the prior mean:
+    /// its m-step return bootstrapped from the current GP, blended by eq. 6.
+    fn labelled_pair(&self, steps: &Steps<'_>, t: usize, terminated: bool) -> (Vec<f64>, f64) {
         let q_m = m_step_return(
             steps.rewards,
             terminated,
@@ -398,10 +431,41 @@ impl QModel {
             |k| self.max_value(steps.state(k)),
         );
         let x = self.input(steps.state(t), action_index(steps.actions[t], self.actions));
-        let y = self.label(&x, q_m);
+        let y = self.label(&x, q_m) - self.config.prior_mean;
+        (x, y)
+    }
+
+    /// Fold in the pair `t` of `steps`: its m-step return, label and GP update.
+    fn update_pair(
+        &mut self,
+        steps: &Steps<'_>,
+        t: usize,
+        terminated: bool,
+    ) -> Result<(), GpError> {
+        let (x, y) = self.labelled_pair(steps, t, terminated);
         // Forgetting C ← λC rides along in the update's own passes over C.
-        self.gp
-            .update_forgetting(&x, y - self.config.prior_mean, self.config.forgetting)
+        self.gp.update_forgetting(&x, y, self.config.forgetting)
+    }
+
+    /// Fitted Q over `memory`: label every kept pair from the current GP, refit α and C
+    /// to those labels on the current basis, `refit_sweeps` times.
+    fn refit(&mut self, memory: &Memory) -> Result<(), GpError> {
+        let dim = self.gp.dim();
+        for _ in 0..self.config.refit_sweeps {
+            let pairs = memory.pairs();
+            let mut xs = Vec::with_capacity(pairs * dim);
+            let mut ys = Vec::with_capacity(pairs);
+            for episode in &memory.episodes {
+                let steps = Steps::of(episode);
+                for t in 0..episode.len() {
+                    let (x, y) = self.labelled_pair(&steps, t, episode.terminated);
+                    xs.extend_from_slice(&x);
+                    ys.push(y);
+                }
+            }
+            self.gp.refit(&xs, &ys)?;
+        }
+        Ok(())
     }
 
     /// The online updates due once the last step of `steps` has been seen: the pair whose
@@ -500,16 +564,66 @@ impl<'a> Steps<'a> {
     }
 }
 
+/// The episodes a learner keeps for its fitted-Q refits (`refit_every`), with the
+/// rewards as the GP learns them: a uniform sample of every episode learned so far.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct Memory {
+    episodes: Vec<Episode>,
+    /// Episodes learned so far.
+    learned: u64,
+}
+
+impl Memory {
+    /// Offer `episode` to a memory of at most `capacity` episodes by reservoir sampling
+    /// (Vitter's algorithm R): the k-th episode is kept with probability capacity/k, in the
+    /// place of a uniformly drawn one, so every episode learned so far is kept with the
+    /// same probability. Dropping the oldest instead lost the exploratory first episodes,
+    /// the only data on the actions the greedy policy no longer takes, and the fit then
+    /// collapsed (docs/gymnasium.md).
+    fn offer(&mut self, episode: Episode, capacity: usize, rng: &mut dyn RngCore) {
+        self.learned += 1;
+        if self.episodes.len() < capacity {
+            self.episodes.push(episode);
+            return;
+        }
+        let slot = rng.random_range(0..self.learned);
+        if let Some(kept) = usize::try_from(slot)
+            .ok()
+            .and_then(|slot| self.episodes.get_mut(slot))
+        {
+            *kept = episode;
+        }
+    }
+
+    /// A memory decoded from a checkpoint holds episodes the learner can label.
+    fn check(&self, state_dim: usize, capacity: usize) -> Result<(), InvalidState> {
+        InvalidState::unless(check_batch(&self.episodes, Some(state_dim)).is_ok(), || {
+            "a kept episode is malformed".to_owned()
+        })?;
+        InvalidState::unless(self.episodes.len() <= capacity, || {
+            format!("{} kept episodes, more than refit_memory {capacity}", self.episodes.len())
+        })
+    }
+
+    /// Pairs (steps) in the kept episodes.
+    fn pairs(&self) -> usize {
+        self.episodes.iter().map(Episode::len).sum()
+    }
+}
+
 /// The GP Q-learner.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct GpQ {
     model: QModel,
+    /// Only with refits on (`refit_every > 0`); never part of the snapshot.
+    memory: Memory,
 }
 
 impl GpQ {
     pub fn new(config: &Config, env: &dyn Environment) -> Result<Self, ConfigError> {
         Ok(Self {
             model: QModel::new(config, env)?,
+            memory: Memory::default(),
         })
     }
 
@@ -519,6 +633,7 @@ impl GpQ {
         &mut self,
         episode: &Episode,
         adopted: Option<OnlineGp<StateAction<SquaredExp>>>,
+        rng: &mut dyn RngCore,
     ) -> Result<(), GpError> {
         let rewards = self
             .model
@@ -539,6 +654,27 @@ impl GpQ {
         if self.model.config.backward_replay {
             self.model.backward_replay(&steps, episode.terminated)?;
         }
+        let (every, capacity, until) = (
+            self.model.config.refit_every,
+            self.model.config.refit_memory,
+            self.model.config.refit_until,
+        );
+        if every > 0 && (until == 0 || self.memory.learned < until) {
+            let kept = Episode {
+                rewards: rewards.into_owned(),
+                ..episode.clone()
+            };
+            self.memory.offer(kept, capacity, rng);
+            if self.memory.learned % every as u64 == 0 {
+                self.model.refit(&self.memory)?;
+            }
+            if self.memory.learned == until {
+                self.memory = Memory {
+                    learned: until,
+                    ..Memory::default()
+                };
+            }
+        }
         self.model.epsilon *= self.model.config.epsilon_decay;
         Ok(())
     }
@@ -551,13 +687,14 @@ impl GpQ {
         &mut self,
         episodes: &[Episode],
         learned: Option<QModel>,
+        rng: &mut dyn RngCore,
     ) -> Result<(), LearnError> {
         check_batch(episodes, Some(self.model.bounds.len()))?;
         let mut adopted = learned
             .filter(|model| episodes.first().is_some_and(|first| self.can_adopt(model, first)))
             .map(|model| model.gp);
         for episode in episodes {
-            self.learn_episode(episode, adopted.take())
+            self.learn_episode(episode, adopted.take(), rng)
                 .map_err(|e| LearnError::Model(Box::new(e)))?;
         }
         Ok(())
@@ -628,12 +765,14 @@ impl Learner for GpQ {
 
     fn check_restored(&self, fresh: &Self, _stats: &UpdateStats) -> Result<(), InvalidState> {
         self.model.check(fresh.model.bounds.len())?;
+        self.memory
+            .check(fresh.model.bounds.len(), self.model.config.refit_memory)?;
         InvalidState::same("the actions", self.model.actions, fresh.model.actions)?;
         InvalidState::same("the state bounds", &self.model.bounds, &fresh.model.bounds)
     }
 
-    fn learn(&mut self, episodes: &[Episode], _rng: &mut dyn RngCore) -> Result<(), LearnError> {
-        self.learn_batch(episodes, None)
+    fn learn(&mut self, episodes: &[Episode], rng: &mut dyn RngCore) -> Result<(), LearnError> {
+        self.learn_batch(episodes, None, rng)
     }
 
     /// The actor's GP, when it holds the online updates of a whole episode.
@@ -646,9 +785,9 @@ impl Learner for GpQ {
         &mut self,
         episodes: &[Episode],
         learned: QModel,
-        _rng: &mut dyn RngCore,
+        rng: &mut dyn RngCore,
     ) -> Result<(), LearnError> {
-        self.learn_batch(episodes, Some(learned))
+        self.learn_batch(episodes, Some(learned), rng)
     }
 
     fn snapshot_growth(&self) -> usize {
@@ -834,7 +973,8 @@ mod tests {
         }
         assert_eq!(counts, vec![0, 1, 2, 4]);
         let mut learner = GpQ::new(&config, &env()).unwrap();
-        learner.learn_episode(&episode, None).unwrap();
+        let mut rng = seeding::rng(3, Stream::Learn, 0, 0);
+        learner.learn_episode(&episode, None, &mut rng).unwrap();
         assert_eq!(learner.model.gp.stats().updates, 8);
         // Episodes shorter than m still fold in every pair at their end.
         let short = self::episode(&[-1.0], false);
@@ -872,7 +1012,10 @@ mod tests {
                 .expect("mountain car cannot fail");
             let mut rng = seeding::rng(3, Stream::Learn, 0, index);
             learner.learn(&[episode], &mut rng).unwrap();
-            let local = GpQ { model: actor.model };
+            let local = GpQ {
+                model: actor.model,
+                memory: Memory::default(),
+            };
             assert_eq!(local.parameters(), learner.parameters());
             assert!(learner.basis_size() > 0);
         }
@@ -938,6 +1081,114 @@ mod tests {
         let mut action = [0.0];
         greedy.act(&[-0.5, 0.0], &mut rng, &mut action);
         assert!(GpQ::into_learned(greedy).is_none());
+    }
+
+    /// The largest Bellman residual |Q(s_t, a_t) − r_t − γ·max_a Q(s_{t+1}, a)| over the
+    /// pairs of `episode` (one-step returns), for a learner's current GP.
+    fn bellman_residual(learner: &GpQ, episode: &Episode) -> f64 {
+        let model = &learner.model;
+        let steps = Steps::of(episode);
+        (0..episode.len())
+            .map(|t| {
+                let x = model.input(steps.state(t), action_index(steps.actions[t], 3));
+                let next = if episode.terminated && t + 1 == episode.len() {
+                    0.0
+                } else {
+                    model.max_value(steps.state(t + 1))
+                };
+                (model.q(&x) - episode.rewards[t] - model.config.discount * next).abs()
+            })
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn refits_reach_the_fixed_point_of_the_kept_pairs() {
+        let online = Config {
+            return_steps: 1,
+            discount: 0.9,
+            noise_var: 0.01,
+            backward_replay: false,
+            ..Config::default()
+        };
+        let refitting = Config {
+            refit_every: 1,
+            refit_sweeps: 40,
+            ..online.clone()
+        };
+        let episode = episode(&[-1.0; 6], true);
+        let mut without = GpQ::new(&online, &env()).unwrap();
+        let mut with = GpQ::new(&refitting, &env()).unwrap();
+        let mut rng = seeding::rng(1, Stream::Learn, 0, 0);
+        without.learn(std::slice::from_ref(&episode), &mut rng).unwrap();
+        with.learn(std::slice::from_ref(&episode), &mut rng).unwrap();
+        // The online pass labels each pair with the GP as it was before the later pairs
+        // were folded in: its targets are stale. Fitted Q relabels them all from the GP
+        // it fits, until the labels are its own predictions.
+        let (stale, fitted) = (
+            bellman_residual(&without, &episode),
+            bellman_residual(&with, &episode),
+        );
+        assert!(stale > 0.3, "online: {stale}");
+        assert!(fitted < 0.05, "refitted: {fitted}");
+        assert_eq!(with.basis_size(), without.basis_size(), "a refit keeps the basis");
+    }
+
+    #[test]
+    fn the_memory_is_a_uniform_sample_of_every_episode() {
+        // Episode k has k steps, so the kept lengths say which episodes were kept.
+        let mut kept_count = [0u32; 40];
+        let mut rng = seeding::rng(7, Stream::Learn, 0, 0);
+        for _ in 0..500 {
+            let mut memory = Memory::default();
+            for k in 1..=40 {
+                memory.offer(episode(&vec![-1.0; k], false), 10, &mut rng);
+            }
+            assert_eq!(memory.episodes.len(), 10);
+            assert_eq!(memory.learned, 40);
+            assert!(memory.check(2, 10).is_ok());
+            for e in &memory.episodes {
+                kept_count[e.len() - 1] += 1;
+            }
+        }
+        // Each of the 40 is kept with probability 10/40: 125 of 500 times (sd ≈ 9.7).
+        for (k, &n) in kept_count.iter().enumerate() {
+            assert!((85..=165).contains(&n), "episode {}: kept {n} times", k + 1);
+        }
+        let mut memory = Memory::default();
+        memory.offer(episode(&[-1.0; 3], false), 10, &mut rng);
+        assert!(memory.check(2, 0).is_err(), "more kept than the capacity");
+    }
+
+    #[test]
+    fn refits_stop_after_refit_until_and_let_the_episodes_go() {
+        let config = Config {
+            budget: 50,
+            refit_every: 2,
+            refit_memory: 10,
+            refit_until: 4,
+            ..Config::default()
+        };
+        let mut learner = GpQ::new(&config, &env()).unwrap();
+        let mut rng = seeding::rng(5, Stream::Learn, 0, 0);
+        let one = episode(&[-1.0; 3], false);
+        for learned in 1..=3 {
+            learner.learn(std::slice::from_ref(&one), &mut rng).unwrap();
+            assert_eq!(learner.memory.episodes.len(), learned, "kept while refitting");
+        }
+        learner.learn(std::slice::from_ref(&one), &mut rng).unwrap();
+        assert!(learner.memory.episodes.is_empty(), "let go at refit_until");
+        assert_eq!(learner.memory.learned, 4);
+        // From now on the learner learns online alone: as one that never refitted, from
+        // the same GP.
+        let mut online = learner.clone();
+        online.model.config.refit_every = 0;
+        for _ in 0..3 {
+            learner.learn(std::slice::from_ref(&one), &mut rng).unwrap();
+            online.learn(std::slice::from_ref(&one), &mut rng).unwrap();
+        }
+        assert!(learner.memory.episodes.is_empty());
+        assert_eq!(learner.model.gp.alpha(), online.model.gp.alpha());
+        assert!(learner.memory.check(2, config.refit_memory).is_ok());
     }
 
     fn trained(config: &Config, seed: u64, episodes: u64) -> GpQ {
@@ -1073,6 +1324,22 @@ mod tests {
                     ..Config::default()
                 },
                 "algorithm.lengthscales",
+            ),
+            (
+                Config {
+                    refit_every: 5,
+                    refit_sweeps: 0,
+                    ..Config::default()
+                },
+                "algorithm.refit_sweeps",
+            ),
+            (
+                Config {
+                    refit_every: 5,
+                    refit_memory: 0,
+                    ..Config::default()
+                },
+                "algorithm.refit_memory",
             ),
             (
                 Config {
