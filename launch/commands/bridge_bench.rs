@@ -7,9 +7,11 @@
 //! joins the run as a rollout host's launcher does, then publishes mountain-car episodes
 //! of `--steps` steps as the rollout host's worker and receives them as the learner.
 //! Beside it, two bare zenoh pairs (a router and a client session with the bridge's
-//! settings) move messages of the same size: one with both sessions in this process, one
-//! whose client (the publisher) is a process of its own (`gprl bridge bare-sender`), as
-//! the bridge's zenoh part is two sessions in two processes. Measured:
+//! settings) move the same bytes, one message per episode as a user of zenoh would (the
+//! rollout host's bridge puts the episodes waiting for it in one message): one pair with
+//! both sessions in this process, one whose client (the publisher) is a process of its
+//! own (`gprl bridge bare-sender`), as the bridge's zenoh part is two sessions in two
+//! processes. Measured:
 //!
 //! - throughput: `--episodes` episodes as fast as backpressure lets them, episodes/s and
 //!   MB/s, bridge over each bare pair;
@@ -25,7 +27,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use gprl_bridge::bare::{AcrossProcesses, BarePair};
-use gprl_bridge::codec::encode_episode;
+use gprl_bridge::codec::episode_bytes_on_network;
 use gprl_bridge::joining::Membership;
 use gprl_bridge::network::Endpoint;
 use gprl_bridge::status::BridgeStatus;
@@ -76,7 +78,7 @@ pub fn run(args: &BridgeBenchArgs) -> Result<()> {
     let values: Vec<f64> = (0..layout.values())
         .map(|i| (i as f64 * 0.618).sin())
         .collect();
-    let network_bytes = encode_episode(&EpisodeHeader::default(), &values).len();
+    let network_bytes = episode_bytes_on_network(values.len());
 
     let scratch = Scratch::new()?;
     let hosts = Hosts::start(&config, &scratch.0)?;
@@ -130,7 +132,7 @@ fn measure_rounds(
         for first in asked {
             let result = match &worker {
                 Ok((_, _, sender)) => (0..episodes as u64)
-                    .try_for_each(|i| sender.send_copy(header(first + i), &values).map(drop))
+                    .try_for_each(|i| deliver(sender, header(first + i), &values))
                     .context("the bench's worker"),
                 Err(err) => Err(anyhow::anyhow!("the bench's worker: {err:#}")),
             };
@@ -398,7 +400,7 @@ impl Hosts {
         };
         // Warm up: one episode through, so that every connection stands.
         let mut next = self.next_index.get();
-        ends.outbox.send_copy(header(next), values)?;
+        deliver(&ends.outbox, header(next), values)?;
         next += 1;
         receive("the round's first episode")?;
 
@@ -422,7 +424,7 @@ impl Hosts {
         let mut one_way = Vec::with_capacity(samples);
         for i in 0..samples as u64 {
             let sent = Instant::now();
-            ends.outbox.send_copy(header(next + i), values)?;
+            deliver(&ends.outbox, header(next + i), values)?;
             let index = receive(&format!("timed episode {} of {samples}", i + 1))?;
             if index != self.first_episode + next + i {
                 bail!("episode {index} arrived, {} expected", next + i);
@@ -536,6 +538,39 @@ impl FarEnd {
         unclean.extend(self.process.stop_where(|_| true));
         unclean
     }
+}
+
+/// Send an episode as a real worker does (`deliver_episode` in `gprl-worker`): again
+/// while it reaches nobody. A sender that the rollout host's bridge has not connected to
+/// yet (iceoryx2 connects a subscriber to a new publisher when it next looks) has its
+/// first samples queued and, once that queue is full, the rest dropped without an error,
+/// each `send` reaching 0 receivers; a burst that started in that moment lost all but one
+/// buffer's worth, and the round waited for them in vain (docs/bridge.md, "The stall").
+fn deliver(
+    sender: &Sender<f64, EpisodeHeader>,
+    header: EpisodeHeader,
+    values: &[f64],
+) -> Result<()> {
+    let deadline = Instant::now() + PATIENCE;
+    let mut tries = 0u64;
+    while sender.send_copy(header, values)? == 0 {
+        tries += 1;
+        if tries == 1 {
+            // Said, so that a run shows when the moment above happened.
+            eprintln!(
+                "bench bridge: episode {} reached no receiver; sent again",
+                header.index
+            );
+        }
+        if Instant::now() > deadline {
+            bail!(
+                "episode {} reached no receiver within {PATIENCE:?}",
+                header.index
+            );
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    Ok(())
 }
 
 fn wait_until(limit: Duration, what: &str, done: impl Fn() -> Result<bool>) -> Result<()> {
@@ -688,12 +723,10 @@ fn print_plan_inputs() {
         else {
             continue;
         };
-        let bytes =
-            |values: usize| encode_episode(&EpisodeHeader::default(), &vec![0.0; values]).len();
         let per_step = 8 * (limits.state_dim + limits.action_dim + 1);
         println!(
             "  {name:<28} {per_step:>10} {:>12} ({:>4} steps) {:>14}",
-            bytes(limits.episode_values()),
+            episode_bytes_on_network(limits.episode_values()),
             limits.max_episode_steps,
             limits.snapshot_bytes
         );

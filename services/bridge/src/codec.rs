@@ -5,6 +5,10 @@
 //! format number, so both ends read the same bytes whatever their compilers did to the
 //! `#[repr(C)]` structs; the values of an episode go as they lie in shared memory. A
 //! message that is short, long, or of another format is refused, never half-read.
+//!
+//! Episodes cross in batches ([`EpisodeBatch`]): a rollout host's bridge puts every
+//! episode already waiting for it into one message, up to [`BATCH_BYTES`], because
+//! zenoh's cost is per message far more than per byte.
 
 use gprl_wire::codec::allotment_bytes;
 use gprl_wire::messages::{EpisodeHeader, SnapshotHeader, WorkerReport};
@@ -12,17 +16,119 @@ use serde::{Deserialize, Serialize};
 
 use crate::BridgeError;
 
-/// The layout of the network messages; bumped when it changes.
-pub const NETWORK_FORMAT: u32 = 3;
+/// The layout of the network messages; bumped when it changes (4: episodes in batches).
+pub const NETWORK_FORMAT: u32 = 4;
 
 const EPISODE_TAG: u32 = 0x4550_4953; // "EPIS"
+const BATCH_TAG: u32 = 0x4550_5342; // "EPSB"
 const SNAPSHOT_TAG: u32 = 0x534e_4150; // "SNAP"
 
 /// Bytes in front of an episode's values: tag, format numbers and the header's fields.
 const EPISODE_HEADER_BYTES: usize = 109;
+/// Bytes in front of a batch's first episode: tag, format number, episode count.
+const BATCH_HEADER_BYTES: usize = 12;
 
-/// An episode's header fields and values, as one network message.
-pub fn encode_episode(header: &EpisodeHeader, values: &[f64]) -> Vec<u8> {
+/// The size up to which a batch takes more episodes: under zenoh's largest transport
+/// batch (64 KiB), so that a batch travels in one piece and is read where it lies on
+/// arrival. An episode larger than this goes in a batch of its own.
+pub const BATCH_BYTES: usize = 60 * 1024;
+
+/// The bytes an episode of `values` values takes on the network: its encoding and its
+/// length in the batch (the batch's own 12 bytes are shared by its episodes).
+pub fn episode_bytes_on_network(values: usize) -> usize {
+    4 + EPISODE_HEADER_BYTES + 8 * values
+}
+
+/// Episodes for one network message: `count`, then each episode's length and encoding.
+pub struct EpisodeBatch {
+    bytes: Vec<u8>,
+    count: u32,
+}
+
+impl Default for EpisodeBatch {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl EpisodeBatch {
+    pub fn new() -> Self {
+        let mut bytes = Vec::with_capacity(BATCH_BYTES);
+        put_u32(&mut bytes, BATCH_TAG);
+        put_u32(&mut bytes, NETWORK_FORMAT);
+        put_u32(&mut bytes, 0);
+        Self { bytes, count: 0 }
+    }
+
+    /// Episodes in the batch.
+    pub fn len(&self) -> u32 {
+        self.count
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.count == 0
+    }
+
+    /// Whether an episode of `values` values still fits under [`BATCH_BYTES`] (an
+    /// empty batch takes any episode).
+    pub fn has_room_for(&self, values: usize) -> bool {
+        self.is_empty() || self.bytes.len() + episode_bytes_on_network(values) <= BATCH_BYTES
+    }
+
+    pub fn push(&mut self, header: &EpisodeHeader, values: &[f64]) {
+        let len = EPISODE_HEADER_BYTES + 8 * values.len();
+        // An episode's length fits in 32 bits: the learner's episodes are sized for
+        // shared memory, far below 4 GiB.
+        put_u32(&mut self.bytes, len as u32);
+        write_episode(&mut self.bytes, header, values);
+        self.count += 1;
+    }
+
+    /// The message, and the episodes in it; the batch is empty again.
+    pub fn take(&mut self) -> (Vec<u8>, u32) {
+        let count = std::mem::replace(&mut self.count, 0);
+        let mut bytes = std::mem::replace(&mut self.bytes, Self::new().bytes);
+        bytes[8..BATCH_HEADER_BYTES].copy_from_slice(&count.to_le_bytes());
+        (bytes, count)
+    }
+}
+
+/// Where each episode of the batch in `bytes` lies, refused unless every byte is
+/// accounted for; each episode is then read with [`decode_episode_header`]. A refused
+/// batch says how many episodes it announced ([`Unbatched::announced`]), so that they
+/// are counted.
+pub fn split_batch(bytes: &[u8]) -> Result<Vec<std::ops::Range<usize>>, Unbatched> {
+    let mut reader = Reader::new(bytes, "episode batch");
+    let refuse = |announced, error| Unbatched { announced, error };
+    reader.expect_tag(BATCH_TAG).map_err(|e| refuse(1, e))?;
+    let count = reader.u32().map_err(|e| refuse(1, e))?;
+    let announced = u64::from(count.max(1));
+    let mut episodes = Vec::with_capacity(count.min(4096) as usize);
+    for _ in 0..count {
+        let len = reader.u32().map_err(|e| refuse(announced, e))? as usize;
+        let start = reader.at;
+        if reader.remaining() < len {
+            let detail = format!("an episode of {len} bytes, {} left", reader.remaining());
+            return Err(refuse(announced, reader.malformed(detail)));
+        }
+        reader.at += len;
+        episodes.push(start..start + len);
+    }
+    if reader.remaining() != 0 {
+        let detail = format!("{} bytes after {count} episodes", reader.remaining());
+        return Err(refuse(announced, reader.malformed(detail)));
+    }
+    Ok(episodes)
+}
+
+/// A batch that could not be split, and how many episodes it said it held (at least 1).
+#[derive(Debug)]
+pub struct Unbatched {
+    pub announced: u64,
+    pub error: BridgeError,
+}
+
+fn write_episode(out: &mut Vec<u8>, header: &EpisodeHeader, values: &[f64]) {
     // Every field by name, with no `..`: a field added to the header fails to compile
     // here (and in `decode_episode`) until it crosses too, with NETWORK_FORMAT bumped.
     let EpisodeHeader {
@@ -42,25 +148,24 @@ pub fn encode_episode(header: &EpisodeHeader, values: &[f64]) -> Vec<u8> {
         incarnation,
         slot,
     } = *header;
-    let mut out = Vec::with_capacity(EPISODE_HEADER_BYTES + 8 * values.len());
-    put_u32(&mut out, EPISODE_TAG);
-    put_u32(&mut out, NETWORK_FORMAT);
-    put_u32(&mut out, format);
-    put_u64(&mut out, run_id);
-    put_u32(&mut out, worker);
-    put_u32(&mut out, state_dim);
-    put_u32(&mut out, action_dim);
-    put_u64(&mut out, index);
-    put_u64(&mut out, policy_version);
-    put_u64(&mut out, len);
-    put_u64(&mut out, total_return.to_bits());
-    put_u64(&mut out, env_seed);
+    put_u32(out, EPISODE_TAG);
+    put_u32(out, NETWORK_FORMAT);
+    put_u32(out, format);
+    put_u64(out, run_id);
+    put_u32(out, worker);
+    put_u32(out, state_dim);
+    put_u32(out, action_dim);
+    put_u64(out, index);
+    put_u64(out, policy_version);
+    put_u64(out, len);
+    put_u64(out, total_return.to_bits());
+    put_u64(out, env_seed);
     out.push(terminated);
-    put_u64(&mut out, epoch);
-    put_u64(&mut out, batch);
-    put_u64(&mut out, incarnation);
-    put_u32(&mut out, slot);
-    put_u64(&mut out, values.len() as u64);
+    put_u64(out, epoch);
+    put_u64(out, batch);
+    put_u64(out, incarnation);
+    put_u32(out, slot);
+    put_u64(out, values.len() as u64);
     // One resize and fixed-size writes, which the compiler turns into a copy: the values
     // are most of the message, and this runs for every episode a rollout host sends.
     let start = out.len();
@@ -68,7 +173,6 @@ pub fn encode_episode(header: &EpisodeHeader, values: &[f64]) -> Vec<u8> {
     for (bytes, value) in out[start..].chunks_exact_mut(8).zip(values) {
         bytes.copy_from_slice(&value.to_bits().to_le_bytes());
     }
-    out
 }
 
 /// The episode in `bytes`, refused unless every byte is accounted for. The values are
@@ -370,6 +474,13 @@ impl<'a> Reader<'a> {
 mod tests {
     use super::*;
 
+    /// An episode's header fields and values, as it lies in a batch.
+    fn encode_episode(header: &EpisodeHeader, values: &[f64]) -> Vec<u8> {
+        let mut out = Vec::with_capacity(EPISODE_HEADER_BYTES + 8 * values.len());
+        write_episode(&mut out, header, values);
+        out
+    }
+
     fn episode() -> (EpisodeHeader, Vec<f64>) {
         let header = EpisodeHeader {
             format: gprl_wire::messages::EPISODE_FORMAT,
@@ -418,6 +529,74 @@ mod tests {
         let mut other_format = bytes;
         other_format[4] = 9;
         assert!(decode_episode(&other_format).is_err());
+    }
+
+    #[test]
+    fn a_batch_carries_its_episodes_in_order_and_stops_at_its_size() {
+        let (header, values) = episode();
+        let mut batch = EpisodeBatch::new();
+        let mut headers = Vec::new();
+        for i in 0..3 {
+            assert!(batch.has_room_for(values.len()));
+            let header = EpisodeHeader {
+                index: header.index + i,
+                ..header
+            };
+            batch.push(&header, &values);
+            headers.push(header);
+        }
+        let (bytes, count) = batch.take();
+        assert_eq!(count, 3);
+        assert!(batch.is_empty(), "taking a batch empties it");
+        assert_eq!(
+            bytes.len(),
+            BATCH_HEADER_BYTES + 3 * episode_bytes_on_network(values.len())
+        );
+        let episodes = split_batch(&bytes).unwrap();
+        let back: Vec<_> = episodes
+            .iter()
+            .map(|range| decode_episode(&bytes[range.clone()]).unwrap())
+            .collect();
+        assert_eq!(
+            back,
+            headers
+                .iter()
+                .map(|h| (*h, values.clone()))
+                .collect::<Vec<_>>()
+        );
+
+        // Filled to its size: the next episode would cross BATCH_BYTES.
+        let big = vec![0.5; 1000];
+        let mut full = EpisodeBatch::new();
+        while full.has_room_for(big.len()) {
+            full.push(&header, &big);
+        }
+        let (bytes, count) = full.take();
+        assert!(bytes.len() <= BATCH_BYTES);
+        assert!(bytes.len() + episode_bytes_on_network(big.len()) > BATCH_BYTES);
+        assert_eq!(split_batch(&bytes).unwrap().len(), count as usize);
+        // An episode larger than a batch goes alone.
+        let huge = vec![0.0; BATCH_BYTES / 8];
+        assert!(EpisodeBatch::new().has_room_for(huge.len()));
+    }
+
+    #[test]
+    fn a_cut_or_padded_batch_is_refused_with_its_count() {
+        let (header, values) = episode();
+        let mut batch = EpisodeBatch::new();
+        batch.push(&header, &values);
+        batch.push(&header, &values);
+        let (bytes, _) = batch.take();
+        for cut in [BATCH_HEADER_BYTES + 2, bytes.len() - 1] {
+            let refused = split_batch(&bytes[..cut]).unwrap_err();
+            assert_eq!(refused.announced, 2, "cut at {cut}");
+        }
+        let mut padded = bytes.clone();
+        padded.push(0);
+        assert_eq!(split_batch(&padded).unwrap_err().announced, 2);
+        assert_eq!(split_batch(&bytes[..5]).unwrap_err().announced, 1);
+        let single = encode_episode(&header, &values);
+        assert!(split_batch(&single).is_err(), "an episode is no batch");
     }
 
     #[test]

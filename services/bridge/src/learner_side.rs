@@ -7,7 +7,9 @@
 //! it writes (`bridge.json`) are final.
 
 use std::collections::{BTreeMap, VecDeque};
+use std::ops::Range;
 use std::path::PathBuf;
+use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 use gprl_wire::messages::{first_episode_of, EpisodeHeader, ReportHeader, WorkerReport};
@@ -66,6 +68,39 @@ struct Slot {
     banked: WorkerCounts,
 }
 
+/// A checked episode that waits to be handed to the learner: where it lies in the
+/// message it came in.
+struct Waiting {
+    host: u32,
+    header: EpisodeHeader,
+    message: Rc<Message>,
+    at: Range<usize>,
+}
+
+/// A message from the network, read where it lies when zenoh holds it in one piece (a
+/// batch is smaller than zenoh's transport batch, so it does), else copied once.
+enum Message {
+    InPlace(Box<Sample>),
+    Copied(Vec<u8>),
+}
+
+impl Message {
+    fn of(sample: Sample) -> Self {
+        if sample.payload().slices().count() == 1 {
+            Self::InPlace(Box::new(sample))
+        } else {
+            Self::Copied(sample.payload().to_bytes().into_owned())
+        }
+    }
+
+    fn bytes(&self) -> &[u8] {
+        match self {
+            Self::InPlace(sample) => sample.payload().slices().next().unwrap_or_default(),
+            Self::Copied(bytes) => bytes,
+        }
+    }
+}
+
 /// What the bridge knows of one joined host.
 struct Host {
     status: HostStatus,
@@ -122,8 +157,8 @@ impl LearnerBridge {
             .collect();
         let mut hosts: BTreeMap<u32, Host> = BTreeMap::new();
         // Checked episodes not yet handed over, as they came (their values are copied
-        // from the zenoh sample into the loaned iceoryx2 one as they go).
-        let mut pending: VecDeque<(u32, EpisodeHeader, Sample)> = VecDeque::new();
+        // from the zenoh message into the loaned iceoryx2 sample as they go).
+        let mut pending: VecDeque<Waiting> = VecDeque::new();
         let mut latest_snapshot: Option<Vec<u8>> = None;
         let mut closing_since: Option<Instant> = None;
         // What the rollout hosts are told as this bridge stops.
@@ -188,17 +223,22 @@ impl LearnerBridge {
                 }
             }
 
-            // Episodes from the rollout hosts, checked, then to the learner.
-            let room = EPISODE_QUEUE.saturating_sub(pending.len());
-            let arrived = woken_by
-                .take()
-                .into_iter()
-                .chain(network::take(&episodes_in, room)?);
-            for sample in arrived {
+            // Episodes from the rollout hosts, checked, then to the learner. A message
+            // (a batch of episodes) is taken from zenoh while fewer than EPISODE_QUEUE
+            // episodes wait here.
+            while pending.len() < EPISODE_QUEUE {
+                let sample = match woken_by.take() {
+                    Some(sample) => sample,
+                    None => match network::take(&episodes_in, 1)?.pop() {
+                        Some(sample) => sample,
+                        None => break,
+                    },
+                };
                 busy = true;
+                changed = true;
                 let Some(host_id) = keys::host_of(sample.key_expr().as_str()) else {
                     eprintln!(
-                        "bridge: an episode on an unknown key {}: dropped and counted",
+                        "bridge: episodes on an unknown key {}: dropped",
                         sample.key_expr()
                     );
                     continue;
@@ -206,37 +246,54 @@ impl LearnerBridge {
                 let host = hosts
                     .entry(host_id)
                     .or_insert_with(|| Host::unknown(host_id));
-                let checked = codec::decode_episode_header(&sample.payload().to_bytes());
-                match checked {
-                    Ok(header)
-                        if header.run_id == self.run.0
-                            && host.status.workers.contains(&header.worker) =>
-                    {
-                        pending.push_back((host_id, header, sample));
-                    }
-                    Ok(header) => {
-                        host.status.refused += 1;
+                let message = Rc::new(Message::of(sample));
+                let episodes = match codec::split_batch(message.bytes()) {
+                    Ok(episodes) => episodes,
+                    Err(refused) => {
+                        host.status.refused += refused.announced;
                         eprintln!(
-                            "bridge: refused an episode of host {host_id}: run {:016x} worker {} \
-                             is not one of its workers in this run",
-                            header.run_id, header.worker
+                            "bridge: refused {} episode(s) of host {host_id}: {}",
+                            refused.announced, refused.error
                         );
+                        continue;
                     }
-                    Err(err) => {
-                        host.status.refused += 1;
-                        eprintln!("bridge: refused an episode of host {host_id}: {err}");
+                };
+                for at in episodes {
+                    match codec::decode_episode_header(&message.bytes()[at.clone()]) {
+                        Ok(header)
+                            if header.run_id == self.run.0
+                                && host.status.workers.contains(&header.worker) =>
+                        {
+                            pending.push_back(Waiting {
+                                host: host_id,
+                                header,
+                                message: Rc::clone(&message),
+                                at,
+                            });
+                        }
+                        Ok(header) => {
+                            host.status.refused += 1;
+                            eprintln!(
+                                "bridge: refused an episode of host {host_id}: run {:016x} \
+                                 worker {} is not one of its workers in this run",
+                                header.run_id, header.worker
+                            );
+                        }
+                        Err(err) => {
+                            host.status.refused += 1;
+                            eprintln!("bridge: refused an episode of host {host_id}: {err}");
+                        }
                     }
                 }
-                changed = true;
             }
             let mut unannounced = 0;
-            while let Some((host_id, header, sample)) = pending.front() {
-                let bytes = sample.payload().to_bytes();
+            while let Some(next) = pending.front() {
+                let bytes = &next.message.bytes()[next.at.clone()];
                 let reached = episodes_to_learner.send_slice_unannounced(
-                    codec::episode_values(&bytes),
-                    *header,
+                    codec::episode_values(bytes),
+                    next.header,
                     |values| {
-                        codec::copy_episode_values(&bytes, values);
+                        codec::copy_episode_values(bytes, values);
                         Ok::<_, BridgeError>(())
                     },
                 )?;
@@ -245,7 +302,7 @@ impl LearnerBridge {
                 if reached == 0 {
                     break;
                 }
-                if let Some(host) = hosts.get_mut(host_id) {
+                if let Some(host) = hosts.get_mut(&next.host) {
                     host.status.received += 1;
                 }
                 pending.pop_front();

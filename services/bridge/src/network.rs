@@ -23,8 +23,10 @@ use zenoh::{Config, Session, Wait};
 
 use crate::BridgeError;
 
-/// Episodes a learner host's bridge holds from the network before it makes the senders
-/// wait (an episode of 200 mountain-car steps is 8 KB; 1 000-step ones 40 KB).
+/// Messages of episodes a learner host's bridge holds from the network before it makes
+/// the senders wait — each a batch of at most [`crate::codec::BATCH_BYTES`], or one
+/// larger episode — and episodes it holds checked, to hand to the learner (an episode of
+/// 200 mountain-car steps is 6.5 KB; 1 000-step ones 32 KB).
 pub const EPISODE_QUEUE: usize = 256;
 /// Snapshots a rollout host's bridge holds (it forwards only the newest).
 pub const SNAPSHOT_QUEUE: usize = 4;

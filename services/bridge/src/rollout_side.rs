@@ -15,7 +15,7 @@ use zenoh::handlers::FifoChannel;
 use zenoh::query::ConsolidationMode;
 use zenoh::Wait;
 
-use crate::codec::{self, HostReport, WorkerCounts};
+use crate::codec::{self, EpisodeBatch, HostReport, WorkerCounts};
 use crate::keys::Keys;
 use crate::network::{self, Credentials, Endpoint, Side, CONTROL_QUEUE, SNAPSHOT_QUEUE};
 use crate::BridgeError;
@@ -74,6 +74,9 @@ impl RolloutBridge {
         let mut version: Option<u64> = None;
         let mut workers: BTreeMap<u32, WorkerCounts> = BTreeMap::new();
         let mut forwarded = 0u64;
+        let mut batch = EpisodeBatch::new();
+        // Network messages the episodes went in (for the log: how much batching did).
+        let mut messages = 0u64;
         let mut last_report = Instant::now();
         let mut last_connect = Instant::now();
         let mut last_query: Option<Instant> = None;
@@ -135,24 +138,35 @@ impl RolloutBridge {
                 last_connect = Instant::now();
             }
 
-            // The workers' episodes, with the run's id, to the learner host.
+            // The workers' episodes, with the run's id, to the learner host: every one
+            // already waiting goes in one message (never waiting for more), in as many
+            // messages as BATCH_BYTES makes it.
+            let mut forward = |batch: &mut EpisodeBatch| -> Result<(), BridgeError> {
+                let (bytes, count) = batch.take();
+                network::put(&episodes_out, bytes)?;
+                forwarded += u64::from(count);
+                messages += 1;
+                Ok(())
+            };
             while let Some(arrival) = episodes_from_workers.receive()? {
                 busy = true;
                 match arrival {
                     Ok(sample) => {
+                        if !batch.has_room_for(sample.items().len()) {
+                            forward(&mut batch)?;
+                        }
                         let header = gprl_wire::messages::EpisodeHeader {
                             run_id: self.run.0,
                             ..*sample.header()
                         };
-                        network::put(
-                            &episodes_out,
-                            codec::encode_episode(&header, sample.items()),
-                        )?;
-                        forwarded += 1;
+                        batch.push(&header, sample.items());
                         changed = true;
                     }
                     Err(refused) => eprintln!("bridge: refused an episode: {}", refused.reason),
                 }
+            }
+            if !batch.is_empty() {
+                forward(&mut batch)?;
             }
             while let Some(arrival) = reports_from_workers.receive()? {
                 busy = true;
@@ -188,6 +202,7 @@ impl RolloutBridge {
                     // Give the last messages time to leave before the session closes.
                     std::thread::sleep(Duration::from_millis(200));
                     drop(session);
+                    eprintln!("bridge: forwarded {forwarded} episodes in {messages} messages");
                     return Ok(forwarded);
                 }
             }

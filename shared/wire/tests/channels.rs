@@ -6,7 +6,9 @@ use std::time::Duration;
 
 use gprl_rl::Episode;
 use gprl_wire::codec::{episode_header, layout_of, read_episode, write_episode};
-use gprl_wire::messages::{ReportHeader, SnapshotHeader, WorkerReport};
+use gprl_wire::messages::{
+    EpisodeHeader, ReportHeader, SnapshotHeader, WorkerReport, EPISODE_FORMAT,
+};
 use gprl_wire::ports::Refusal;
 use gprl_wire::{run, Channel, Limits, RunId, RunServices, ServiceNames, WireError};
 
@@ -160,6 +162,56 @@ fn a_sender_gone_before_the_receiver_looked_is_never_heard_from() {
         drop(seen);
         let closing = reports.receive().expect("receive").expect("kept");
         assert_eq!(closing.expect("of this run").items()[0], report(1, 7));
+    }
+    run::release_domain(run).expect("release");
+}
+
+/// The iceoryx2 fact behind the stall of `gprl bench bridge` (docs/bridge.md, "The
+/// stall") and the reason a worker sends again an episode that reached nobody: a receiver
+/// connects to a new sender only when it next looks. Until then the sender's samples are
+/// queued up to the receiver's buffer and the rest are dropped without an error, each
+/// such send reaching 0 receivers (a waiting, never-dropping sender drops here); once the
+/// receiver has looked, it finds the queued ones.
+#[test]
+fn a_sender_the_receiver_has_not_looked_at_yet_keeps_one_buffer_and_drops_the_rest() {
+    let run = RunId::fresh();
+    let names = ServiceNames::new(run);
+    let limits = Limits {
+        workers: 1,
+        envs_per_worker: 1,
+        max_episode_steps: 10,
+        state_dim: 2,
+        action_dim: 1,
+        snapshot_bytes: 16,
+    };
+    let buffer = limits.episode_sizing().buffer;
+    {
+        let launcher = run::node(run, "launcher").expect("node");
+        let services = RunServices::create(&launcher, &names, limits).expect("services");
+        let episodes = services.episodes.receiver().expect("receiver");
+        let worker = run::node(run, "worker").expect("node");
+        let channel = Channel::open(&worker, names.episodes().expect("name")).expect("open");
+        let sender = channel.sender(4).expect("sender");
+        let header = |index| EpisodeHeader {
+            format: EPISODE_FORMAT,
+            run_id: run.0,
+            index,
+            ..EpisodeHeader::default()
+        };
+
+        let reached: Vec<usize> = (0..buffer as u64 + 5)
+            .map(|i| sender.send_copy(header(i), &[0.0; 4]).expect("send"))
+            .collect();
+        assert_eq!(reached[..buffer], vec![1; buffer], "queued");
+        assert_eq!(reached[buffer..], vec![0; 5], "dropped, reaching nobody");
+
+        let mut indices = Vec::new();
+        while let Some(arrival) = episodes.receive().expect("receive") {
+            indices.push(arrival.expect("of this run").header().index);
+        }
+        assert_eq!(indices, (0..buffer as u64).collect::<Vec<_>>());
+        // Connected now: a send reaches the receiver.
+        assert_eq!(sender.send_copy(header(99), &[0.0; 4]).expect("send"), 1);
     }
     run::release_domain(run).expect("release");
 }
