@@ -134,6 +134,10 @@ pub struct Summary {
     /// published, forwarded and received episode counts (`gprl_bridge::status`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub hosts: Option<serde_json::Value>,
+    /// Runs with joined rollout hosts: learner-host bridges replaced after one died (the
+    /// replacement takes over the hosts and their counts, docs/bridge.md).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bridge_restarts: Option<u64>,
     /// CPU seconds of every process of a multi-process run (absent in process).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub processes: Option<crate::supervisor::cpu::Processes>,
@@ -210,6 +214,7 @@ impl Summary {
             duplicate_episodes: 0,
             solved_at_episode: None,
             hosts: None,
+            bridge_restarts: None,
             processes: None,
             solved_criterion: config.env.solved_criterion(),
         }

@@ -407,8 +407,13 @@ struct ListeningHost {
 
 impl ListeningHost {
     fn start(name: &str, learner_args: &[&str]) -> Self {
+        Self::start_with(name, LONG_CAR, learner_args)
+    }
+
+    /// [`Self::start`] with a preset of its own (TOML text).
+    fn start_with(name: &str, preset_text: &str, learner_args: &[&str]) -> Self {
         let scratch = Scratch::new(name);
-        let preset = scratch.preset("car", LONG_CAR);
+        let preset = scratch.preset("run", preset_text);
         let endpoint = format!("tcp/127.0.0.1:{}", free_port());
         let out = scratch.path("learner");
         let args = [
@@ -622,40 +627,105 @@ fn a_bridge_stopped_for_five_seconds_resumes_and_loses_nothing() {
     assert_eq!(leftover_files(listening.run), Vec::<PathBuf>::new());
 }
 
-/// Start a long run with one local worker and one joined host; once episodes cross, kill
-/// the process `victim` picks (given the learner host's run): the learner host stops with
-/// a reason naming it (exit 1), and the joined host stops, cleans up, and fails (exit 1)
-/// saying `host_says`.
+/// Start a long run of `preset` with one local worker and one joined host; once episodes
+/// cross, kill the process `victim` picks (given the learner host's run): the learner
+/// host stops with a reason that says `learner_says` (exit 1), and the joined host stops,
+/// cleans up, and fails (exit 1) saying `host_says`.
 fn a_death_stops_the_run(
     name: &str,
+    preset: &str,
     extra: &[&str],
     victim: impl FnOnce(RunId) -> libc::pid_t,
+    learner_says: &str,
     host_says: &str,
 ) {
     let args = [&["--workers", "1", "--episodes", "100000"][..], extra].concat();
-    let listening = ListeningHost::start(name, &args);
+    let listening = ListeningHost::start_with(name, preset, &args);
     let (host, host_run) = listening.join_and_cross("host");
     kill(victim(listening.run));
-    let (status, stderr) = listening.learner.finish(Duration::from_secs(30));
-    assert_eq!(status.code(), Some(1), "{stderr}");
-    assert!(
-        stderr.contains("died") && stderr.contains("in a run with joined hosts"),
-        "{stderr}"
-    );
+    // The host first: the learner host's guard kills every process that names its run,
+    // a joined host's bridge among them, and a host whose learner-host bridge died waits
+    // for it before it stops.
     let (status, host_stderr) = host.finish(Duration::from_secs(20));
     assert_eq!(status.code(), Some(1), "{host_stderr}");
     assert!(host_stderr.contains(host_says), "{host_stderr}");
+    let (status, stderr) = listening.learner.finish(Duration::from_secs(30));
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains(learner_says), "{stderr}");
     assert_left_nothing(listening.run);
     assert_left_nothing(host_run);
 }
 
 #[test]
-fn a_dead_learner_host_bridge_stops_the_run_with_its_reason() {
-    // Nobody is left to say why: the joined host sees the learner host's bridge go.
+fn a_dead_learner_host_bridge_is_replaced_and_its_host_stays() {
+    // No local worker: every episode crosses, through the bridge that dies and then
+    // through its replacement.
+    let listening = ListeningHost::start("bridge-bridge-killed", &["--episodes", "600"]);
+    let (host, host_run) = listening.join_and_cross("host");
+    let dead = bridge_pid(listening.run, "learner").expect("the learner host's bridge");
+    kill(dead);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while bridge_pid(listening.run, "learner").is_none_or(|pid| pid == dead) {
+        assert!(Instant::now() < deadline, "no replacement bridge");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Episodes cross again, through the replacement, from the host that never rejoined.
+    let stood = received_from_first_host(&listening.out);
+    listening.wait_until_received(Duration::from_secs(30), stood);
+    let (status, host_stderr) = host.finish(Duration::from_secs(300));
+    assert!(status.success(), "the host failed: {status}\n{host_stderr}");
+    assert!(
+        host_stderr.contains("the learner host's bridge is back"),
+        "{host_stderr}"
+    );
+    let (status, stderr) = listening.learner.finish(Duration::from_secs(60));
+    assert!(
+        status.success(),
+        "the learner host failed: {status}\n{stderr}"
+    );
+    assert!(stderr.contains("restarted the bridge"), "{stderr}");
+    let summary = summary(&listening.out);
+    assert_eq!(count(&summary, "bridge_restarts"), 1, "{summary}");
+    let hosts = summary["hosts"].as_array().expect("a hosts list");
+    assert_eq!(
+        hosts.len(),
+        1,
+        "the host stayed, it never joined again: {summary}"
+    );
+    let host = &hosts[0];
+    assert_eq!(host["closed"], Value::Bool(true), "{host}");
+    assert_eq!(count(host, "forwarded"), count(host, "published"), "{host}");
+    // What the dead bridge held, and what the host sent while no bridge listened, is
+    // counted lost; nothing else is, and nothing arrived twice.
+    assert_eq!(
+        count(host, "received") + count(host, "refused") + count(host, "lost"),
+        count(host, "forwarded"),
+        "{host}"
+    );
+    assert_eq!(count(&summary, "duplicate_episodes"), 0, "{summary}");
+    // The dead bridge's receipts were kept to the episode: the learner has what the
+    // bridges counted received (one more at most: an episode handed over in the instant
+    // of the kill, before it was counted).
+    let learner_has = count(&summary, "episodes_received");
+    let received = count(host, "received");
+    assert!(
+        (received..=received + 1).contains(&learner_has),
+        "the learner has {learner_has}, the bridges handed over {received}: {summary}"
+    );
+    assert_left_nothing(listening.run);
+    assert_left_nothing(host_run);
+}
+
+#[test]
+fn a_dead_bridge_stops_an_on_policy_run_with_its_reason() {
+    // Nobody is left to say why: the joined host sees the learner host's bridge go and
+    // waits for it in vain.
     a_death_stops_the_run(
-        "bridge-bridge-killed",
+        "bridge-bridge-killed-on-policy",
+        ON_POLICY_POLE,
         &[],
         |run| bridge_pid(run, "learner").expect("the learner host's bridge"),
+        "in an on-policy run with joined hosts",
         "the learner host is gone",
     );
 }
@@ -666,8 +736,10 @@ fn a_death_in_a_deterministic_run_with_joined_hosts_fails_the_joined_host_too() 
     // why: `gprl join` must not exit 0 for a run that failed.
     a_death_stops_the_run(
         "bridge-deterministic-death",
+        LONG_CAR,
         &["--deterministic"],
         |run| service_pid(run, "worker", 0).expect("the local worker"),
+        "in a deterministic run with joined hosts",
         "the run failed on the learner host (the worker 0 died",
     );
 }

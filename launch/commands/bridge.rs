@@ -47,6 +47,9 @@ struct LearnerArgs {
     preset: String,
     #[arg(long)]
     auth: Option<PathBuf>,
+    /// Take over from a bridge of this run that died: its ledger in `--out`.
+    #[arg(long)]
+    resume: bool,
 }
 
 #[derive(Args)]
@@ -95,6 +98,7 @@ pub fn run(args: BridgeArgs) -> Result<()> {
                 episode_values: limits.episode_values(),
                 out: args.out,
                 spin: args.service.spin(),
+                resume: args.resume,
             };
             bridge.run(&node)?;
             Ok(())

@@ -1,6 +1,7 @@
 //! The run's child processes, each known by its [`Role`], and how a dead one is replaced
 //! (see the rules in [`super::run`]): a worker pair whole, the learner from its
-//! checkpoint, or, in a deterministic run, everything from the checkpoint.
+//! checkpoint, the bridge from the ledger it left, or, in a deterministic run, everything
+//! from the checkpoint.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::fmt;
@@ -62,6 +63,7 @@ pub struct Restarts {
     pub worker: u64,
     pub simulator: u64,
     pub learner: u64,
+    pub bridge: u64,
 }
 
 /// The run's child processes and how to start and replace them.
@@ -144,19 +146,30 @@ impl<'a> Fleet<'a> {
     /// Start the learner and every worker pair; `from` is the update of the checkpoint the
     /// learner continues from (`None`: a fresh start).
     pub fn start_all(&mut self, from: Option<u64>) -> Result<()> {
-        if let Some(remote) = &self.remote {
+        if self.remote.is_some() {
             // A failure an earlier run in this directory noted is not this run's.
             #[cfg(feature = "bridge")]
             gprl_bridge::status::RunFailure::clear(self.out)?;
-            let extra = remote.bridge_args(self.config, self.out);
-            self.children
-                .spawn(Role::Bridge, "bridge learner", &self.args, &extra)?;
+            self.start_bridge(false)?;
         }
         self.start_learner(from.is_some())?;
         for worker in 0..self.local_workers() {
             self.start_pair(worker, from.unwrap_or(0))?;
         }
         Ok(())
+    }
+
+    /// Start the bridge to joined hosts; `take_over`: from the ledger a dead one left.
+    fn start_bridge(&mut self, take_over: bool) -> Result<()> {
+        let Some(remote) = &self.remote else {
+            return Ok(());
+        };
+        let mut extra = remote.bridge_args(self.config, self.out);
+        if take_over {
+            extra.push("--resume".into());
+        }
+        self.children
+            .spawn(Role::Bridge, "bridge learner", &self.args, &extra)
     }
 
     fn start_learner(&mut self, resume: bool) -> Result<()> {
@@ -206,17 +219,26 @@ impl<'a> Fleet<'a> {
         worker_reports: &Receiver<WorkerReport, ReportHeader>,
     ) -> Result<Replaced> {
         self.note_death(&exit)?;
-        if self.remote.is_some() && (exit.role == Role::Bridge || self.schedule.is_some()) {
-            // The bridge holds the joined hosts' places and counts, and a deterministic
-            // run would restart the joined hosts' workers too: neither is replaced yet.
+        if self.remote.is_some() && self.schedule.is_some() {
+            // A deterministic restart would have to restart the joined hosts' workers
+            // from the checkpoint too: not done.
             bail!(
-                "the {} died ({}) in a run with joined hosts: the run is stopped",
+                "the {} died ({}) in a deterministic run with joined hosts: the run is stopped",
                 exit.role,
                 exit.status
             );
         }
+        if exit.role == Role::Bridge && self.config.algorithm.batching().on_policy {
+            // The episodes a dead bridge held belong to batches an on-policy learner
+            // waits for, and their workers live on: nothing would write them off.
+            bail!(
+                "the bridge died ({}) in an on-policy run with joined hosts: the episodes it \
+                 held belong to batches the learner waits for, so the run is stopped",
+                exit.status
+            );
+        }
         match exit.role {
-            Role::Bridge => {}
+            Role::Bridge => self.restarts.bridge += 1,
             Role::Learner => self.restarts.learner += 1,
             Role::Simulator(_) => self.restarts.simulator += 1,
             Role::Worker(_) => self.restarts.worker += 1,
@@ -260,9 +282,13 @@ impl<'a> Fleet<'a> {
             "every service (deterministic run)".to_owned()
         } else {
             match exit.role {
-                Role::Learner | Role::Bridge => {
+                Role::Learner => {
                     self.start_learner(from.is_some())?;
                     "the learner".to_owned()
+                }
+                Role::Bridge => {
+                    self.start_bridge(true)?;
+                    "the bridge, which takes over the joined hosts".to_owned()
                 }
                 Role::Simulator(w) | Role::Worker(w) => {
                     self.start_pair(w, 0)?;

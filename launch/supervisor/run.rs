@@ -10,6 +10,8 @@
 //!   and the new simulator numbers its episodes from a fresh range;
 //! - the learner: its replacement starts from the latest checkpoint; the workers hold
 //!   their finished episodes until it subscribes;
+//! - the bridge to joined rollout hosts: its replacement takes over the hosts, their
+//!   worker slots and their counts from the ledger it left (docs/bridge.md);
 //! - in a `--deterministic` run every episode is bound to the schedule, so any death
 //!   restarts every service from the latest checkpoint (the learner writes one as it is
 //!   stopped), which reproduces the uninterrupted run.
@@ -272,6 +274,7 @@ fn supervise(
     summary.processes = Some(Processes::new(reaped_cpu, last.episodes));
     if joined {
         summary.hosts = Some(super::remote::hosts_of(out)?);
+        summary.bridge_restarts = Some(restarts.bridge);
     }
     if let Some(signal) = stopped_by {
         return output.finish_stopped(summary, signal);

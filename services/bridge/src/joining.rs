@@ -2,6 +2,7 @@
 //! in its run, then watch for the run's end (the learner host's stop order, or the
 //! learner host going away).
 
+use std::cell::Cell;
 use std::time::{Duration, Instant};
 
 use gprl_wire::RunId;
@@ -15,6 +16,13 @@ use crate::codec::{self, Control, JoinReply, JoinRequest, Welcome};
 use crate::keys::{self, Keys};
 use crate::network::{self, Credentials, Endpoint, Side, CONTROL_QUEUE};
 use crate::BridgeError;
+
+/// How long the learner host's bridge may be away before a joined host takes the learner
+/// host for gone: its launcher replaces a bridge that died within a tick, the replacement
+/// listens again within a second, and zenoh's client reconnects on its own
+/// (`network::RECONNECT_EVERY`). A learner host that was killed is taken for gone after
+/// this long, and its rollout hosts stop within a few seconds more.
+pub const LEARNER_RETURN: Duration = Duration::from_secs(5);
 
 /// A joining launcher's session with the learner host.
 pub struct Membership {
@@ -100,7 +108,11 @@ impl Membership {
             .with(FifoChannel::new(CONTROL_QUEUE))
             .wait()
             .map_err(|e| BridgeError::network("watch the learner host", e))?;
-        Ok(RunWatch { control, learner })
+        Ok(RunWatch {
+            control,
+            learner,
+            away_since: Cell::new(None),
+        })
     }
 }
 
@@ -108,6 +120,9 @@ impl Membership {
 pub struct RunWatch {
     control: Subscriber<FifoChannelHandler<Sample>>,
     learner: Subscriber<FifoChannelHandler<Sample>>,
+    /// Since when the learner host's bridge has been away (its liveliness token went and
+    /// has not come back).
+    away_since: Cell<Option<Instant>>,
 }
 
 impl RunWatch {
@@ -120,13 +135,38 @@ impl RunWatch {
                 Err(err) => eprintln!("an unreadable control message: {err}"),
             }
         }
-        Ok(self.learner_gone()?.then_some(RunEnd::LearnerGone))
+        let gone = self
+            .learner_away()?
+            .is_some_and(|since| since.elapsed() >= LEARNER_RETURN);
+        Ok(gone.then_some(RunEnd::LearnerGone))
     }
 
-    /// Whether the learner host's liveliness token went since the last look.
+    /// Whether the learner host's bridge is away now (it may yet come back).
     pub fn learner_gone(&self) -> Result<bool, BridgeError> {
-        Ok(network::take(&self.learner, CONTROL_QUEUE)?
-            .iter()
-            .any(|sample| sample.kind() == SampleKind::Delete))
+        Ok(self.learner_away()?.is_some())
+    }
+
+    /// Since when the learner host's bridge has been away, after what its liveliness
+    /// token did since the last look.
+    fn learner_away(&self) -> Result<Option<Instant>, BridgeError> {
+        for sample in network::take(&self.learner, CONTROL_QUEUE)? {
+            match sample.kind() {
+                SampleKind::Delete => {
+                    if self.away_since.get().is_none() {
+                        eprintln!(
+                            "the learner host's bridge went away; waiting up to {} s for it",
+                            LEARNER_RETURN.as_secs()
+                        );
+                        self.away_since.set(Some(Instant::now()));
+                    }
+                }
+                SampleKind::Put => {
+                    if self.away_since.take().is_some() {
+                        eprintln!("the learner host's bridge is back");
+                    }
+                }
+            }
+        }
+        Ok(self.away_since.get())
     }
 }

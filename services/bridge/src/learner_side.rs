@@ -5,27 +5,38 @@
 //! tells every rollout host to stop — or that the run failed, when the launcher left
 //! the reason ([`RunFailure`]) — and waits for their closing reports, so that the counts
 //! it writes (`bridge.json`) are final.
+//!
+//! The launcher replaces a bridge that died (`resume`): the replacement reads back the
+//! [`Ledger`] and the [`Receipts`] its predecessor left, listens on the same endpoint, and
+//! gives every host it took over [`HOST_RETURN`] to reconnect (zenoh's client does so on
+//! its own) before it frees that host's slots.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::VecDeque;
 use std::ops::Range;
 use std::path::PathBuf;
 use std::rc::Rc;
 use std::time::{Duration, Instant};
 
-use gprl_wire::messages::{first_episode_of, EpisodeHeader, ReportHeader, WorkerReport};
-use gprl_wire::{run as wire_run, Channel, RunId, RunNode, ServiceNames};
+use gprl_wire::messages::{EpisodeHeader, ReportHeader, WorkerReport};
+use gprl_wire::{run as wire_run, Channel, RunId, RunNode, Sender, ServiceNames};
 use zenoh::handlers::FifoChannel;
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::Wait;
 
-use crate::codec::{self, Control, HostReport, JoinReply, JoinRequest, Welcome, WorkerCounts};
+use crate::codec::{self, Control, HostReport, JoinReply, JoinRequest, Welcome};
 use crate::keys::{self, Keys};
+use crate::ledger::{Host, Ledger};
 use crate::network::{self, Credentials, Endpoint, Side, CONTROL_QUEUE, EPISODE_QUEUE};
+use crate::receipts::Receipts;
 use crate::status::{BridgeStatus, HostStatus, RunFailure};
 use crate::BridgeError;
 
 /// How long a stopping bridge waits for the rollout hosts' closing reports.
 pub const CLOSING_WAIT: Duration = Duration::from_secs(10);
+/// How long a replacement waits for a host it took over to reconnect: longer than a
+/// rollout host waits for the learner host's bridge to come back
+/// (`joining::LEARNER_RETURN`), so a host that does come back is never freed first.
+pub const HOST_RETURN: Duration = Duration::from_secs(10);
 /// How often the status file is rewritten while something changes.
 const SAVE_EVERY: Duration = Duration::from_millis(200);
 /// How long the loop waits for an episode when nothing happened.
@@ -55,17 +66,8 @@ pub struct LearnerBridge {
     /// How long an idle loop polls for the next episode before it sleeps (as every
     /// service does, `--spin-us`): a burst then costs no sleep and wake-up apiece.
     pub spin: Duration,
-}
-
-/// One worker slot for joined hosts.
-#[derive(Default)]
-struct Slot {
-    /// The host running it now.
-    host: Option<u32>,
-    /// How often it was given out (its episode numbers start at `first_episode_of(joins)`).
-    joins: u64,
-    /// What earlier hosts' workers of this slot counted.
-    banked: WorkerCounts,
+    /// This bridge replaces one that died: it takes over the ledger it left in `out`.
+    pub resume: bool,
 }
 
 /// A checked episode that waits to be handed to the learner: where it lies in the
@@ -99,12 +101,6 @@ impl Message {
             Self::Copied(bytes) => bytes,
         }
     }
-}
-
-/// What the bridge knows of one joined host.
-struct Host {
-    status: HostStatus,
-    workers: BTreeMap<u32, WorkerCounts>,
 }
 
 impl LearnerBridge {
@@ -150,12 +146,9 @@ impl LearnerBridge {
             .wait()
             .map_err(|e| BridgeError::network("declare the learner's liveliness", e))?;
 
-        let mut slots: BTreeMap<u32, Slot> = self
-            .remote_workers
-            .iter()
-            .map(|&w| (w, Slot::default()))
-            .collect();
-        let mut hosts: BTreeMap<u32, Host> = BTreeMap::new();
+        let receipts = Receipts::open(&self.out, !self.resume)?;
+        let mut ledger = self.ledger(&receipts)?;
+        ledger.save(&self.out, true)?;
         // Checked episodes not yet handed over, as they came (their values are copied
         // from the zenoh message into the loaned iceoryx2 sample as they go).
         let mut pending: VecDeque<Waiting> = VecDeque::new();
@@ -182,9 +175,7 @@ impl LearnerBridge {
                     .payload()
                     .map(|p| codec::from_json::<JoinRequest>("join request", &p.to_bytes()));
                 let reply = match request {
-                    Some(Ok(request)) => {
-                        self.admit(&request, closing_since.is_some(), &mut slots, &mut hosts)
-                    }
+                    Some(Ok(request)) => self.admit(&request, closing_since.is_some(), &mut ledger),
                     Some(Err(err)) => JoinReply::Refused(err.to_string()),
                     None => JoinReply::Refused("an empty join request".into()),
                 };
@@ -243,14 +234,16 @@ impl LearnerBridge {
                     );
                     continue;
                 };
-                let host = hosts
+                let host = ledger
+                    .hosts
                     .entry(host_id)
-                    .or_insert_with(|| Host::unknown(host_id));
+                    .or_insert_with(|| unknown(host_id));
                 let message = Rc::new(Message::of(sample));
                 let episodes = match codec::split_batch(message.bytes()) {
                     Ok(episodes) => episodes,
                     Err(refused) => {
                         host.status.refused += refused.announced;
+                        receipts.record(host_id, host.status.received, host.status.refused);
                         eprintln!(
                             "bridge: refused {} episode(s) of host {host_id}: {}",
                             refused.announced, refused.error
@@ -273,6 +266,7 @@ impl LearnerBridge {
                         }
                         Ok(header) => {
                             host.status.refused += 1;
+                            receipts.record(host_id, host.status.received, host.status.refused);
                             eprintln!(
                                 "bridge: refused an episode of host {host_id}: run {:016x} \
                                  worker {} is not one of its workers in this run",
@@ -281,6 +275,7 @@ impl LearnerBridge {
                         }
                         Err(err) => {
                             host.status.refused += 1;
+                            receipts.record(host_id, host.status.received, host.status.refused);
                             eprintln!("bridge: refused an episode of host {host_id}: {err}");
                         }
                     }
@@ -302,8 +297,9 @@ impl LearnerBridge {
                 if reached == 0 {
                     break;
                 }
-                if let Some(host) = hosts.get_mut(&next.host) {
+                if let Some(host) = ledger.hosts.get_mut(&next.host) {
                     host.status.received += 1;
+                    receipts.record(next.host, host.status.received, host.status.refused);
                 }
                 pending.pop_front();
                 busy = true;
@@ -329,7 +325,7 @@ impl LearnerBridge {
                             continue;
                         }
                     };
-                let Some(host) = hosts.get_mut(&report.host) else {
+                let Some(host) = ledger.hosts.get_mut(&report.host) else {
                     eprintln!(
                         "bridge: a report of host {}, which never joined",
                         report.host
@@ -338,19 +334,20 @@ impl LearnerBridge {
                 };
                 host.status.forwarded = report.forwarded;
                 host.status.closed = report.closing;
-                for counts in &report.workers {
-                    if !host.status.workers.contains(&counts.worker) {
-                        continue;
-                    }
-                    host.workers.insert(counts.worker, *counts);
-                    let banked = slots
-                        .get(&counts.worker)
-                        .map(|s| s.banked)
-                        .unwrap_or_default();
-                    let cumulative = WorkerReport::from(&plus(&banked, counts));
-                    reports_to_launcher.send_copy(report_header, &[cumulative])?;
+                let counts: Vec<_> = report
+                    .workers
+                    .iter()
+                    .filter(|c| host.status.workers.contains(&c.worker))
+                    .copied()
+                    .collect();
+                for c in &counts {
+                    host.workers.insert(c.worker, *c);
                 }
                 host.status.published = host.workers.values().map(|w| w.published).sum();
+                for c in &counts {
+                    let cumulative = WorkerReport::from(&ledger.cumulative(c));
+                    reports_to_launcher.send_copy(report_header, &[cumulative])?;
+                }
                 changed = true;
             }
 
@@ -360,44 +357,45 @@ impl LearnerBridge {
                 let Some(host_id) = keys::host_of(sample.key_expr().as_str()) else {
                     continue;
                 };
-                let Some(host) = hosts.get_mut(&host_id) else {
+                let Some(host) = ledger.hosts.get_mut(&host_id) else {
                     continue;
                 };
                 match sample.kind() {
-                    SampleKind::Put => host.status.alive = true,
+                    SampleKind::Put => {
+                        if host.awaited_until.take().is_some() {
+                            eprintln!("bridge: host {host_id} is back");
+                        }
+                        host.status.alive = true;
+                    }
                     SampleKind::Delete => {
-                        host.status.alive = false;
                         if !host.status.closed {
                             eprintln!(
                                 "bridge: host {host_id} is gone; its workers {:?} are free",
                                 host.status.workers
                             );
                         }
-                        for (worker, counts) in &host.workers {
-                            if let Some(slot) = slots.get_mut(worker) {
-                                slot.banked = plus(&slot.banked, counts);
-                                slot.banked.closing = false;
-                                slot.banked.in_flight = 0;
-                                // An on-policy learner must not wait for a worker that
-                                // may never come back: say it stopped.
-                                if !host.status.closed {
-                                    let gone = WorkerCounts {
-                                        closing: true,
-                                        ..slot.banked
-                                    };
-                                    let report = WorkerReport::from(&gone);
-                                    reports_to_launcher.send_copy(report_header, &[report])?;
-                                }
-                            }
-                        }
-                        for slot in slots.values_mut() {
-                            if slot.host == Some(host_id) {
-                                slot.host = None;
-                            }
-                        }
+                        self.depart(host_id, &mut ledger, &reports_to_launcher)?;
                     }
                 }
                 changed = true;
+            }
+            // Hosts a replaced bridge left that did not come back in time.
+            if turn % 64 == 0 {
+                let now = Instant::now();
+                let overdue: Vec<u32> = ledger
+                    .hosts
+                    .iter()
+                    .filter(|(_, h)| h.awaited_until.is_some_and(|t| now >= t))
+                    .map(|(&id, _)| id)
+                    .collect();
+                for host_id in overdue {
+                    eprintln!(
+                        "bridge: host {host_id} did not come back within {} s; its workers are free",
+                        HOST_RETURN.as_secs()
+                    );
+                    self.depart(host_id, &mut ledger, &reports_to_launcher)?;
+                    changed = true;
+                }
             }
 
             // Stopping: tell the hosts, wait for their closing reports (or the deadline).
@@ -414,7 +412,7 @@ impl LearnerBridge {
                     network::put(&control_out, codec::to_json(&end))?;
                     last_stop_sent = Some(Instant::now());
                 }
-                let settled = hosts.values().all(|h| {
+                let settled = ledger.hosts.values().all(|h| {
                     !h.status.alive
                         || (h.status.closed
                             && h.status.received + h.status.refused >= h.status.forwarded)
@@ -426,14 +424,16 @@ impl LearnerBridge {
                             CLOSING_WAIT.as_secs()
                         );
                     }
-                    let status = status_of(&hosts);
+                    let status = ledger.status();
                     status.save(&self.out)?;
+                    ledger.save(&self.out, false)?;
                     return Ok(status);
                 }
             }
 
             if changed && last_save.elapsed() >= SAVE_EVERY {
-                status_of(&hosts).save(&self.out)?;
+                ledger.status().save(&self.out)?;
+                ledger.save(&self.out, false)?;
                 last_save = Instant::now();
                 changed = false;
             }
@@ -445,14 +445,30 @@ impl LearnerBridge {
         }
     }
 
-    /// Give a joining host free worker slots, or say why not.
-    fn admit(
-        &self,
-        request: &JoinRequest,
-        closing: bool,
-        slots: &mut BTreeMap<u32, Slot>,
-        hosts: &mut BTreeMap<u32, Host>,
-    ) -> JoinReply {
+    /// The ledger to start from: a fresh one, or the one a dead bridge left, whose hosts
+    /// are given [`HOST_RETURN`] to reconnect.
+    fn ledger(&self, receipts: &Receipts) -> Result<Ledger, BridgeError> {
+        if !self.resume || !self.out.join(crate::ledger::FILE).exists() {
+            // A bridge that died before its first save had answered no join.
+            return Ok(Ledger::new(&self.remote_workers));
+        }
+        let mut ledger = Ledger::load(&self.out, receipts)?;
+        let until = Instant::now() + HOST_RETURN;
+        let mut awaited = Vec::new();
+        for (id, host) in &mut ledger.hosts {
+            if host.status.alive && !host.status.closed {
+                host.status.alive = false;
+                host.awaited_until = Some(until);
+                awaited.push(*id);
+            }
+        }
+        eprintln!("bridge: took over from a bridge that died; waiting for hosts {awaited:?}");
+        Ok(ledger)
+    }
+
+    /// Give a joining host free worker slots, or say why not. The ledger is on disk
+    /// before the host hears of its slots.
+    fn admit(&self, request: &JoinRequest, closing: bool, ledger: &mut Ledger) -> JoinReply {
         if request.network_format != codec::NETWORK_FORMAT {
             return JoinReply::Refused(format!(
                 "network format {} asked, this learner host speaks {}",
@@ -463,98 +479,47 @@ impl LearnerBridge {
         if closing {
             return JoinReply::Refused("the run is ending".into());
         }
-        let free: Vec<u32> = slots
-            .iter()
-            .filter(|(_, s)| s.host.is_none())
-            .map(|(&w, _)| w)
-            .collect();
-        if request.workers == 0 || request.workers as usize > free.len() {
-            return JoinReply::Refused(format!(
-                "{} worker(s) asked, {} of the run's {} joined-host workers free",
-                request.workers,
-                free.len(),
-                slots.len()
-            ));
+        let admission = match ledger.admit(request.workers, self.deterministic) {
+            Ok(admission) => admission,
+            Err(reason) => return JoinReply::Refused(reason),
+        };
+        if let Err(err) = ledger.save(&self.out, true) {
+            ledger.depart(admission.host);
+            return JoinReply::Refused(format!("the learner host cannot keep its ledger: {err}"));
         }
-        let chosen: Vec<u32> = free[..request.workers as usize].to_vec();
-        if self.deterministic && chosen.iter().any(|w| slots[w].joins > 0) {
-            return JoinReply::Refused(
-                "a deterministic run cannot give a worker to a second host".into(),
-            );
-        }
-        let host = hosts.keys().next_back().map_or(1, |h| h + 1);
-        let mut first_episodes = Vec::new();
-        for worker in &chosen {
-            let slot = slots.entry(*worker).or_default();
-            slot.host = Some(host);
-            first_episodes.push(first_episode_of(slot.joins));
-            slot.joins += 1;
-        }
-        hosts.insert(
-            host,
-            Host {
-                status: HostStatus {
-                    host,
-                    workers: chosen.clone(),
-                    alive: true,
-                    ..Default::default()
-                },
-                workers: BTreeMap::new(),
-            },
-        );
         JoinReply::Welcome(Welcome {
             run_id: self.run.to_string(),
             preset: self.preset.clone(),
             config_toml: self.config_toml.clone(),
-            host,
-            workers: chosen,
-            first_episodes,
+            host: admission.host,
+            workers: admission.workers,
+            first_episodes: admission.first_episodes,
         })
     }
-}
 
-impl Host {
-    /// A host the bridge never admitted (its episodes are refused: it has no workers).
-    fn unknown(host: u32) -> Self {
-        Self {
-            status: HostStatus {
-                host,
-                ..Default::default()
-            },
-            workers: BTreeMap::new(),
+    /// Host `host_id` is gone: free its slots (on disk at once) and tell the launcher of
+    /// the workers that did not stop in order.
+    fn depart(
+        &self,
+        host_id: u32,
+        ledger: &mut Ledger,
+        reports: &Sender<WorkerReport, ReportHeader>,
+    ) -> Result<(), BridgeError> {
+        let header = ReportHeader { run_id: self.run.0 };
+        for gone in ledger.depart(host_id) {
+            reports.send_copy(header, &[WorkerReport::from(&gone)])?;
         }
+        ledger.save(&self.out, true)
     }
 }
 
-/// The counts of two incarnations of a worker slot, one after the other.
-fn plus(banked: &WorkerCounts, current: &WorkerCounts) -> WorkerCounts {
-    WorkerCounts {
-        worker: current.worker,
-        closing: current.closing,
-        published: banked.published + current.published,
-        env_steps: banked.env_steps + current.env_steps,
-        discarded: banked.discarded + current.discarded,
-        in_flight: current.in_flight,
-        incarnation: current.incarnation,
-    }
-}
-
-fn status_of(hosts: &BTreeMap<u32, Host>) -> BridgeStatus {
-    BridgeStatus {
-        hosts: hosts
-            .values()
-            .filter(|h| !h.status.workers.is_empty() || h.status.refused > 0)
-            .map(|h| {
-                let mut status = h.status.clone();
-                if !status.closed {
-                    let in_flight: u64 = h.workers.values().map(|w| w.in_flight).sum();
-                    status.lost = status
-                        .forwarded
-                        .saturating_sub(status.received + status.refused)
-                        + in_flight;
-                }
-                status
-            })
-            .collect(),
+/// A host the bridge never admitted (its episodes are refused: it has no workers).
+fn unknown(host: u32) -> Host {
+    Host {
+        status: HostStatus {
+            host,
+            ..Default::default()
+        },
+        ..Default::default()
     }
 }

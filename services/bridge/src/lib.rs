@@ -5,6 +5,8 @@
 //! - [`codec`]: the bytes on the network (episodes, snapshots, the JSON control messages);
 //! - [`keys`]: every key of a run, each with the run's id in it;
 //! - [`status`]: the per-host counts a learner-host bridge writes for the launcher;
+//! - [`ledger`] and [`receipts`]: what a learner-host bridge must not forget when it dies
+//!   (the slots it gave out, every host's counts), read back by its replacement;
 //! - with the `zenoh` feature: `network` (the session: only the given address, blocking
 //!   congestion control, queues of stated capacity, user/password authentication),
 //!   `learner_side` and `rollout_side` (the two bridges' loops), `joining` (what a
@@ -17,6 +19,8 @@
 pub mod codec;
 mod error;
 pub mod keys;
+pub mod ledger;
+pub mod receipts;
 pub mod status;
 
 #[cfg(feature = "zenoh")]

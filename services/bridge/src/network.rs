@@ -40,6 +40,12 @@ pub const BLOCK_BEFORE_CLOSE: Duration = Duration::from_secs(60);
 /// must survive a pause of 5 s (`tests/bridge.rs`). zenoh's own default.
 pub const LEASE: Duration = Duration::from_secs(10);
 
+/// How soon a rollout host's session tries its learner host again after losing it (and
+/// at most how long it waits between tries): the launcher replaces a learner-host bridge
+/// that died at once, and the hosts must find the replacement within
+/// `joining::LEARNER_RETURN`. zenoh's default starts at 1 s and grows to 4 s.
+pub const RECONNECT_EVERY: Duration = Duration::from_millis(100);
+
 /// Bytes of receive buffers a link keeps for reuse: 64 batches of zenoh's largest size
 /// (64 KiB). A received message lies in its batch's buffer until the last sample of the
 /// batch is dropped; with zenoh's default (one batch) every batch that arrives while a
@@ -106,6 +112,13 @@ pub fn open(side: &Side, credentials: Option<&Credentials>) -> Result<Session, B
             set("mode", "\"client\"".into())?;
             set("connect/endpoints", format!("[\"{endpoint}\"]"))?;
             set("listen/endpoints", "[]".into())?;
+            let every = RECONNECT_EVERY.as_millis();
+            set(
+                "connect/retry",
+                format!(
+                    "{{ period_init_ms: {every}, period_max_ms: {every}, period_increase_factor: 1 }}"
+                ),
+            )?;
         }
     }
     set("scouting/multicast/enabled", "false".into())?;

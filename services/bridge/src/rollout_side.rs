@@ -22,6 +22,9 @@ use crate::BridgeError;
 
 /// How often the host's counts go to the learner host while they change.
 const REPORT_EVERY: Duration = Duration::from_millis(200);
+/// How often they go while nothing changes: a learner-host bridge that replaced a dead
+/// one hears the counts it may have missed.
+const REPORT_AT_LEAST_EVERY: Duration = Duration::from_secs(1);
 /// After SIGTERM: how long nothing may arrive before the bridge takes the workers' output
 /// as complete.
 const QUIET_BEFORE_CLOSING: Duration = Duration::from_millis(200);
@@ -186,7 +189,8 @@ impl RolloutBridge {
                 workers: workers.values().copied().collect(),
                 closing,
             };
-            if changed && last_report.elapsed() >= REPORT_EVERY {
+            let since_report = last_report.elapsed();
+            if (changed && since_report >= REPORT_EVERY) || since_report >= REPORT_AT_LEAST_EVERY {
                 network::put(&reports_out, codec::to_json(&report(false)))?;
                 last_report = Instant::now();
                 changed = false;

@@ -3,6 +3,7 @@
 //! its `hosts` list into `summary.json`. And the other way, [`RunFailure`]: the launcher
 //! leaves the reason a run failed for its bridge, which tells the rollout hosts.
 
+use std::io::Write;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -46,15 +47,8 @@ impl BridgeStatus {
     /// Write the status to `dir/bridge.json` through a temporary file, so a reader never
     /// sees half of it.
     pub fn save(&self, dir: &Path) -> Result<(), BridgeError> {
-        let path = dir.join(STATUS_FILE);
-        let temporary = dir.join(format!("{STATUS_FILE}.tmp"));
         let text = serde_json::to_string_pretty(self).unwrap_or_default();
-        std::fs::write(&temporary, text)
-            .and_then(|()| std::fs::rename(&temporary, &path))
-            .map_err(|source| BridgeError::Io {
-                action: format!("write {}", path.display()),
-                source,
-            })
+        write_atomically(dir, STATUS_FILE, text.as_bytes(), false)
     }
 
     pub fn load(dir: &Path) -> Result<Self, BridgeError> {
@@ -65,6 +59,34 @@ impl BridgeStatus {
         })?;
         crate::codec::from_json("bridge status", &text)
     }
+}
+
+/// Write `dir/name` through a temporary file, so a reader never sees half of it; `sync`:
+/// on disk, not only in the page cache, before returning.
+pub(crate) fn write_atomically(
+    dir: &Path,
+    name: &str,
+    bytes: &[u8],
+    sync: bool,
+) -> Result<(), BridgeError> {
+    let path = dir.join(name);
+    let temporary = dir.join(format!("{name}.tmp"));
+    let write = || -> std::io::Result<()> {
+        let mut file = std::fs::File::create(&temporary)?;
+        file.write_all(bytes)?;
+        if sync {
+            file.sync_all()?;
+        }
+        std::fs::rename(&temporary, &path)?;
+        if sync {
+            std::fs::File::open(dir)?.sync_all()?;
+        }
+        Ok(())
+    };
+    write().map_err(|source| BridgeError::Io {
+        action: format!("write {}", path.display()),
+        source,
+    })
 }
 
 /// Why the learner host's run failed, in the file `run_failed` of the run's directory:
