@@ -5,6 +5,10 @@
 //!
 //! On SIGTERM (its launcher sends it once the workers stopped) it forwards what the
 //! workers still sent, sends its closing report and exits.
+//!
+//! While the learner host's bridge is away (its liveliness token went: it died and is
+//! being replaced) it forwards nothing: the episodes wait in its iceoryx2 buffer, and the
+//! workers wait on it, instead of going out to nobody.
 
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -13,6 +17,7 @@ use gprl_wire::messages::SnapshotHeader;
 use gprl_wire::{run as wire_run, Channel, RunId, RunNode, ServiceNames};
 use zenoh::handlers::FifoChannel;
 use zenoh::query::ConsolidationMode;
+use zenoh::sample::SampleKind;
 use zenoh::Wait;
 
 use crate::codec::{self, EpisodeBatch, HostReport, WorkerCounts};
@@ -72,6 +77,14 @@ impl RolloutBridge {
             .declare_token(keys.host_alive(self.host))
             .wait()
             .map_err(|e| BridgeError::network("declare the host's liveliness", e))?;
+        let learner_alive = session
+            .liveliness()
+            .declare_subscriber(keys.learner_alive())
+            .history(true)
+            .with(FifoChannel::new(CONTROL_QUEUE))
+            .wait()
+            .map_err(|e| BridgeError::network("watch the learner host", e))?;
+        let mut learner_away = false;
 
         let snapshots_to_workers = snapshot_channel.sender(self.snapshot_bytes)?;
         let mut version: Option<u64> = None;
@@ -141,6 +154,10 @@ impl RolloutBridge {
                 last_connect = Instant::now();
             }
 
+            for sample in network::take(&learner_alive, CONTROL_QUEUE)? {
+                learner_away = sample.kind() == SampleKind::Delete;
+            }
+
             // The workers' episodes, with the run's id, to the learner host: every one
             // already waiting goes in one message (never waiting for more), in as many
             // messages as BATCH_BYTES makes it.
@@ -151,7 +168,10 @@ impl RolloutBridge {
                 messages += 1;
                 Ok(())
             };
-            while let Some(arrival) = episodes_from_workers.receive()? {
+            while !learner_away {
+                let Some(arrival) = episodes_from_workers.receive()? else {
+                    break;
+                };
                 busy = true;
                 match arrival {
                     Ok(sample) => {
@@ -210,7 +230,10 @@ impl RolloutBridge {
                     return Ok(forwarded);
                 }
             }
-            if !busy {
+            if learner_away {
+                // Episodes wait, so a wait for one would return at once.
+                std::thread::sleep(IDLE);
+            } else if !busy {
                 // Idle: wait for the workers' next episode, or for IDLE (then the network
                 // is looked at again).
                 episodes_from_workers.wait(self.spin, IDLE)?;
