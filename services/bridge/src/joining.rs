@@ -100,14 +100,7 @@ impl Membership {
     pub fn watch(&self, run: RunId) -> Result<RunWatch, BridgeError> {
         let keys = Keys::new(run);
         let control = network::subscriber(&self.session, keys.control(), CONTROL_QUEUE)?;
-        let learner = self
-            .session
-            .liveliness()
-            .declare_subscriber(keys.learner_alive())
-            .history(true)
-            .with(FifoChannel::new(CONTROL_QUEUE))
-            .wait()
-            .map_err(|e| BridgeError::network("watch the learner host", e))?;
+        let learner = network::liveliness(&self.session, keys.learner_alive())?;
         Ok(RunWatch {
             control,
             learner,

@@ -131,13 +131,7 @@ impl LearnerBridge {
             .map_err(|e| BridgeError::network("declare the snapshot queryable", e))?;
         let episodes_in = network::subscriber(&session, keys.all_episodes(), EPISODE_QUEUE)?;
         let reports_in = network::subscriber(&session, keys.all_reports(), CONTROL_QUEUE)?;
-        let hosts_alive = session
-            .liveliness()
-            .declare_subscriber(keys.all_hosts_alive())
-            .history(true)
-            .with(FifoChannel::new(CONTROL_QUEUE))
-            .wait()
-            .map_err(|e| BridgeError::network("watch the rollout hosts", e))?;
+        let hosts_alive = network::liveliness(&session, keys.all_hosts_alive())?;
         let snapshots_out = network::publisher(&session, keys.snapshots())?;
         let control_out = network::publisher(&session, keys.control())?;
         let _alive = session

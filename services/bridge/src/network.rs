@@ -172,6 +172,18 @@ pub fn subscriber(session: &Session, key: String, capacity: usize) -> Result<Inb
         .map_err(|e| BridgeError::network("declare a subscriber", e))
 }
 
+/// Watch the liveliness tokens under `key`: a `Put` sample for each that is there now
+/// (history) or appears, a `Delete` for each that goes.
+pub fn liveliness(session: &Session, key: String) -> Result<Inbox, BridgeError> {
+    session
+        .liveliness()
+        .declare_subscriber(key)
+        .history(true)
+        .with(zenoh::handlers::FifoChannel::new(CONTROL_QUEUE))
+        .wait()
+        .map_err(|e| BridgeError::network("watch liveliness", e))
+}
+
 /// Put `bytes` on `publisher` (waits while the network is congested).
 pub fn put(publisher: &Publisher<'_>, bytes: Vec<u8>) -> Result<(), BridgeError> {
     publisher

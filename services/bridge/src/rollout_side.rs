@@ -77,13 +77,7 @@ impl RolloutBridge {
             .declare_token(keys.host_alive(self.host))
             .wait()
             .map_err(|e| BridgeError::network("declare the host's liveliness", e))?;
-        let learner_alive = session
-            .liveliness()
-            .declare_subscriber(keys.learner_alive())
-            .history(true)
-            .with(FifoChannel::new(CONTROL_QUEUE))
-            .wait()
-            .map_err(|e| BridgeError::network("watch the learner host", e))?;
+        let learner_alive = network::liveliness(&session, keys.learner_alive())?;
         let mut learner_away = false;
 
         let snapshots_to_workers = snapshot_channel.sender(self.snapshot_bytes)?;
@@ -168,10 +162,12 @@ impl RolloutBridge {
                 messages += 1;
                 Ok(())
             };
-            while !learner_away {
-                let Some(arrival) = episodes_from_workers.receive()? else {
-                    break;
-                };
+            // While the learner host's bridge is away they wait in the iceoryx2 buffer.
+            let arrivals = || match learner_away {
+                true => Ok(None),
+                false => episodes_from_workers.receive(),
+            };
+            while let Some(arrival) = arrivals()? {
                 busy = true;
                 match arrival {
                     Ok(sample) => {
