@@ -54,10 +54,14 @@ pub struct Admission {
 }
 
 /// Every slot and every host the run has seen.
-#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Ledger {
     pub slots: BTreeMap<u32, Slot>,
+    /// Every host admitted, and every number episodes came under that names none (their
+    /// episodes are refused and counted there).
     pub hosts: BTreeMap<u32, Host>,
+    /// The number the next host to join gets (hosts are numbered from 1).
+    next_host: u32,
 }
 
 impl Ledger {
@@ -69,6 +73,7 @@ impl Ledger {
                 .map(|&w| (w, Slot::default()))
                 .collect(),
             hosts: BTreeMap::new(),
+            next_host: 1,
         }
     }
 
@@ -93,10 +98,11 @@ impl Ledger {
         if deterministic && chosen.iter().any(|w| self.slots[w].joins > 0) {
             return Err("a deterministic run cannot give a worker to a second host".into());
         }
-        let host = self.hosts.keys().next_back().map_or(1, |h| h + 1);
+        let host = self.next_host;
         if host >= MAX_HOSTS {
             return Err(format!("the run has had {MAX_HOSTS} joins, its most"));
         }
+        self.next_host += 1;
         let mut first_episodes = Vec::new();
         for worker in &chosen {
             let slot = self.slots.entry(*worker).or_default();
@@ -104,12 +110,15 @@ impl Ledger {
             first_episodes.push(first_episode_of(slot.joins));
             slot.joins += 1;
         }
+        // Episodes that came under this number before it was given stay refused.
+        let refused = self.hosts.get(&host).map_or(0, |h| h.status.refused);
         self.hosts.insert(
             host,
             Host {
                 status: HostStatus {
                     host,
                     workers: chosen.clone(),
+                    refused,
                     alive: true,
                     ..Default::default()
                 },
@@ -271,6 +280,24 @@ mod tests {
         );
         // The slot's new holder counts from zero; the run sees both holders' episodes.
         assert_eq!(ledger.cumulative(&counts(2, 3, 0)).published, 10);
+    }
+
+    #[test]
+    fn a_host_number_off_the_network_does_not_move_the_next_host() {
+        let mut ledger = Ledger::new(&[1]);
+        // Episodes under keys no host was given: refused and counted there.
+        for id in [u32::MAX, 1] {
+            ledger.hosts.insert(id, Host::default());
+            ledger.hosts.get_mut(&id).unwrap().status.refused = 2;
+        }
+        let admitted = ledger.admit(1, false).unwrap();
+        assert_eq!(admitted.host, 1);
+        assert_eq!(ledger.hosts[&1].status.refused, 2);
+        assert_eq!(ledger.hosts[&1].status.workers, vec![1]);
+        assert!(ledger
+            .admit(1, false)
+            .unwrap_err()
+            .contains("0 of the run's 1"));
     }
 
     #[test]

@@ -69,28 +69,31 @@ impl Receipts {
         })
     }
 
-    fn cell(&self, host: u32, which: usize) -> &AtomicU64 {
-        assert!(
-            host < MAX_HOSTS,
-            "host {host} beyond the receipts' {MAX_HOSTS}"
-        );
+    /// Host `host`'s two counts; none for a number no host can have (a key on the
+    /// network may name any number: the learner host admits none beyond `MAX_HOSTS`).
+    fn cells(&self, host: u32) -> Option<[&AtomicU64; 2]> {
+        if host >= MAX_HOSTS {
+            return None;
+        }
         // SAFETY: within the mapping (checked above), 8-byte aligned (a page-aligned
         // mapping of u64 pairs), and only ever accessed as atomics.
-        unsafe { &*self.counts.as_ptr().add(host as usize * 2 + which) }
+        let cell = |which: usize| unsafe { &*self.counts.as_ptr().add(host as usize * 2 + which) };
+        Some([cell(0), cell(1)])
     }
 
     /// Store host `host`'s counts.
     pub fn record(&self, host: u32, received: u64, refused: u64) {
-        self.cell(host, 0).store(received, Ordering::Relaxed);
-        self.cell(host, 1).store(refused, Ordering::Relaxed);
+        if let Some([r, f]) = self.cells(host) {
+            r.store(received, Ordering::Relaxed);
+            f.store(refused, Ordering::Relaxed);
+        }
     }
 
     /// Host `host`'s counts: (received, refused).
     pub fn of(&self, host: u32) -> (u64, u64) {
-        (
-            self.cell(host, 0).load(Ordering::Relaxed),
-            self.cell(host, 1).load(Ordering::Relaxed),
-        )
+        self.cells(host).map_or((0, 0), |[r, f]| {
+            (r.load(Ordering::Relaxed), f.load(Ordering::Relaxed))
+        })
     }
 }
 
@@ -118,6 +121,9 @@ mod tests {
         assert_eq!(again.of(3), (17, 2));
         assert_eq!(again.of(MAX_HOSTS - 1), (5, 0));
         assert_eq!(again.of(1), (0, 0));
+        // A number off the network beyond any host's is neither stored nor a fault.
+        again.record(u32::MAX, 1, 1);
+        assert_eq!(again.of(u32::MAX), (0, 0));
         drop(again);
         let fresh = Receipts::open(dir.path(), true).unwrap();
         assert_eq!(fresh.of(3), (0, 0));
