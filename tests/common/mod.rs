@@ -57,15 +57,9 @@ impl Launch {
 
     /// As [`Launch::start`], with extra environment variables (the test-only faults).
     pub fn start_with_env(preset: &str, out: &Path, args: &[&str], env: &[(&str, &str)]) -> Self {
-        let child = Command::new(GPRL)
+        let child = Self::command(preset, out, args)
             .envs(env.iter().copied())
-            .arg("run")
-            .arg(preset)
-            .arg("--out")
-            .arg(out)
-            .args(args)
             .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
             .spawn()
             .expect("start gprl");
         Self {
@@ -76,8 +70,7 @@ impl Launch {
 
     /// As [`Launch::start`], with `signal`'s disposition set in the launcher before it
     /// starts: `libc::SIG_IGN` as `nohup` leaves SIGHUP, `libc::SIG_DFL` as a terminal
-    /// leaves SIGINT (a test binary started in the background by a non-interactive shell
-    /// inherits SIGINT ignored). Its stdout is not kept.
+    /// leaves SIGINT. Its stdout is not kept.
     pub fn start_with_disposition(
         preset: &str,
         out: &Path,
@@ -86,15 +79,8 @@ impl Launch {
         disposition: libc::sighandler_t,
     ) -> Self {
         use std::os::unix::process::CommandExt;
-        let mut command = Command::new(GPRL);
-        command
-            .arg("run")
-            .arg(preset)
-            .arg("--out")
-            .arg(out)
-            .args(args)
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped());
+        let mut command = Self::command(preset, out, args);
+        command.stdout(Stdio::null());
         // SAFETY: signal is async-signal-safe; it sets the child's disposition only.
         unsafe {
             command.pre_exec(move || {
@@ -106,6 +92,31 @@ impl Launch {
             child: command.spawn().expect("start gprl"),
             out: out.to_owned(),
         }
+    }
+
+    /// `gprl run PRESET --out OUT ARGS…` with its stderr kept, started with SIGHUP and
+    /// SIGINT as a terminal leaves them (default), whatever this test binary inherited:
+    /// under `nohup` SIGHUP comes ignored, in a non-interactive shell's background SIGINT
+    /// does, and a launcher keeps an ignored signal ignored.
+    fn command(preset: &str, out: &Path, args: &[&str]) -> Command {
+        use std::os::unix::process::CommandExt;
+        let mut command = Command::new(GPRL);
+        command
+            .arg("run")
+            .arg(preset)
+            .arg("--out")
+            .arg(out)
+            .args(args)
+            .stderr(Stdio::piped());
+        // SAFETY: signal is async-signal-safe; it sets the child's dispositions only.
+        unsafe {
+            command.pre_exec(|| {
+                libc::signal(libc::SIGHUP, libc::SIG_DFL);
+                libc::signal(libc::SIGINT, libc::SIG_DFL);
+                Ok(())
+            });
+        }
+        command
     }
 
     /// Wait for the launcher to exit (at most `limit`); its status and stderr.
