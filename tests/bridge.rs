@@ -695,14 +695,10 @@ fn a_dead_learner_host_bridge_is_replaced_and_its_host_stays() {
     let host = &hosts[0];
     assert_eq!(host["closed"], Value::Bool(true), "{host}");
     assert_eq!(count(host, "forwarded"), count(host, "published"), "{host}");
-    // What the dead bridge held, and what the host sent while no bridge listened, is
-    // counted lost; nothing else is, and nothing arrived twice.
-    assert_eq!(
-        count(host, "received") + count(host, "refused") + count(host, "lost"),
-        count(host, "forwarded"),
-        "{host}"
-    );
+    // `lost` is forwarded − received − refused by definition; what can fail is that it
+    // matches what the learner itself is missing, and that nothing arrived twice.
     assert_eq!(count(&summary, "duplicate_episodes"), 0, "{summary}");
+    assert_eq!(count(host, "refused"), 0, "{host}");
     // The dead bridge's receipts were kept to the episode: the learner has what the
     // bridges counted received (one more at most: an episode handed over in the instant
     // of the kill, before it was counted).
