@@ -18,6 +18,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::port::SendError;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
@@ -208,7 +209,7 @@ impl<T: Item, H: Header> Sender<T, H> {
         &self,
         len: usize,
         header: H,
-        fill: impl FnOnce(&mut [T]) -> Result<(), E>,
+        fill: impl FnMut(&mut [T]) -> Result<(), E>,
     ) -> Result<usize, E> {
         let reached = self.send_slice_unannounced(len, header, fill)?;
         Ok(self.wake(reached)?)
@@ -222,17 +223,17 @@ impl<T: Item, H: Header> Sender<T, H> {
         &self,
         len: usize,
         header: H,
-        fill: impl FnOnce(&mut [T]) -> Result<(), E>,
+        mut fill: impl FnMut(&mut [T]) -> Result<(), E>,
     ) -> Result<usize, E> {
-        let mut sample = self
-            .publisher
-            .loan_slice(len)
-            .map_err(|e| WireError::ipc("loan a sample", e))?;
-        *sample.user_header_mut() = header;
-        fill(sample.payload_mut())?;
-        Ok(sample
-            .send()
-            .map_err(|e| WireError::ipc("send a sample", e))?)
+        resumed(|| {
+            let mut sample = self
+                .publisher
+                .loan_slice(len)
+                .map_err(|e| WireError::ipc("loan a sample", e))?;
+            *sample.user_header_mut() = header;
+            fill(sample.payload_mut())?;
+            Ok(sample.send())
+        })
     }
 
     /// Wake the receivers of samples sent with [`Self::send_slice_unannounced`].
@@ -242,15 +243,14 @@ impl<T: Item, H: Header> Sender<T, H> {
 
     /// Send a copy of `items` behind `header` and wake the receivers.
     pub fn send_copy(&self, header: H, items: &[T]) -> Result<usize, WireError> {
-        let mut sample = self
-            .publisher
-            .loan_slice_uninit(items.len())
-            .map_err(|e| WireError::ipc("loan a sample", e))?;
-        *sample.user_header_mut() = header;
-        let reached = sample
-            .write_from_slice(items)
-            .send()
-            .map_err(|e| WireError::ipc("send a sample", e))?;
+        let reached = resumed(|| {
+            let mut sample = self
+                .publisher
+                .loan_slice_uninit(items.len())
+                .map_err(|e| WireError::ipc("loan a sample", e))?;
+            *sample.user_header_mut() = header;
+            Ok(sample.write_from_slice(items).send())
+        })?;
         self.wake(reached)
     }
 
@@ -277,6 +277,36 @@ impl<T: Item, H: Header> Sender<T, H> {
         self.publisher
             .update_connections()
             .map_err(|e| WireError::ipc("update connections", e))
+    }
+}
+
+/// How many times in a row a send cut short by a signal is made again.
+const RESUMES: u32 = 16;
+
+/// Make `attempt` (loan, write and send one sample) again while its send was cut short by
+/// a signal that is not a stop request; returns the receivers the sample reached.
+///
+/// A sender whose receiver's buffer is full waits for room (`RetryUntilDelivered`), partly
+/// in sleeps that any signal the process catches ends, and iceoryx2 catches SIGCONT too,
+/// which the launcher sends every child it stops before its SIGTERM (a child stopped by
+/// SIGSTOP would never see the SIGTERM): the send then fails (`InternalError`), the sample
+/// delivered to no receiver from the one it waited for on (a line that waits has one
+/// receiver in a run, the learner or a bridge, so to none). Without the
+/// resume a worker waiting for room at the end of a run failed in the moment between the
+/// two signals, and stopped uncleanly. A wait ended by SIGINT, SIGTERM or SIGHUP still
+/// fails at once, so that the caller stops.
+fn resumed<E: From<WireError>>(
+    mut attempt: impl FnMut() -> Result<Result<usize, SendError>, E>,
+) -> Result<usize, E> {
+    let mut tries = 0;
+    loop {
+        tries += 1;
+        match attempt()? {
+            Ok(reached) => return Ok(reached),
+            Err(SendError::InternalError)
+                if tries < RESUMES && crate::run::stop_signal().is_none() => {}
+            Err(err) => return Err(WireError::ipc("send a sample", err).into()),
+        }
     }
 }
 

@@ -215,3 +215,73 @@ fn a_sender_the_receiver_has_not_looked_at_yet_keeps_one_buffer_and_drops_the_re
     }
     run::release_domain(run).expect("release");
 }
+
+/// The launcher continues every child with SIGCONT before it stops it with SIGTERM; a
+/// worker waiting for room at a full learner must go on waiting through the SIGCONT (it
+/// once failed in the moment between the two, and its run ended uncleanly).
+#[test]
+fn a_send_waiting_for_room_goes_on_waiting_through_a_sigcont() {
+    use std::os::unix::thread::JoinHandleExt;
+    let run = RunId::fresh();
+    let names = ServiceNames::new(run);
+    let limits = Limits {
+        workers: 1,
+        envs_per_worker: 1,
+        max_episode_steps: 10,
+        state_dim: 2,
+        action_dim: 1,
+        snapshot_bytes: 16,
+    };
+    let buffer = limits.episode_sizing().buffer;
+    {
+        let launcher = run::node(run, "launcher").expect("node");
+        let services = RunServices::create(&launcher, &names, limits).expect("services");
+        let learner = services.episodes.receiver().expect("receiver");
+        let header = move |index| EpisodeHeader {
+            format: EPISODE_FORMAT,
+            run_id: run.0,
+            index,
+            ..EpisodeHeader::default()
+        };
+        // The worker says when it has its sender and when the buffer is full; the main
+        // thread, when the learner has looked (and so connected to that sender).
+        let (worker_says, worker_said) = std::sync::mpsc::channel();
+        let (learner_looked, looked) = std::sync::mpsc::channel::<()>();
+        let worker = std::thread::spawn(move || {
+            let node = run::node(run, "worker").expect("node");
+            let channel = Channel::open(&node, names.episodes().expect("name")).expect("open");
+            let sender = channel.sender(4).expect("sender");
+            worker_says.send("made its sender").expect("main thread");
+            looked.recv().expect("main thread");
+            for i in 0..buffer as u64 {
+                assert_eq!(sender.send_copy(header(i), &[0.0; 4]).expect("send"), 1);
+            }
+            worker_says.send("filled the buffer").expect("main thread");
+            // The buffer is full: this one waits until the learner takes one.
+            sender.send_copy(header(buffer as u64), &[0.0; 4])
+        });
+        assert_eq!(worker_said.recv(), Ok("made its sender"));
+        assert!(learner.receive().expect("receive").is_none());
+        learner_looked.send(()).expect("worker");
+        assert_eq!(worker_said.recv(), Ok("filled the buffer"));
+        // Past iceoryx2's yielding phase, into its sleeps, which a caught signal ends.
+        std::thread::sleep(Duration::from_millis(300));
+        for _ in 0..3 {
+            // SAFETY: the thread is alive (joined below); SIGCONT has a handler
+            // (iceoryx2's, installed with the node) and no other effect on a running thread.
+            unsafe { libc::pthread_kill(worker.as_pthread_t(), libc::SIGCONT) };
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert!(!worker.is_finished(), "the send stopped waiting on SIGCONT");
+        let mut indices = Vec::new();
+        while indices.len() <= buffer {
+            match learner.receive().expect("receive") {
+                Some(arrival) => indices.push(arrival.expect("of this run").header().index),
+                None => std::thread::sleep(Duration::from_millis(1)),
+            }
+        }
+        assert_eq!(worker.join().expect("worker thread").expect("send"), 1);
+        assert_eq!(indices, (0..=buffer as u64).collect::<Vec<_>>());
+    }
+    run::release_domain(run).expect("release");
+}
