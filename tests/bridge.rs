@@ -739,3 +739,79 @@ fn a_death_in_a_deterministic_run_with_joined_hosts_fails_the_joined_host_too() 
         "the run failed on the learner host (the worker 0 died",
     );
 }
+
+/// `gprl bench bridge` (docs/bridge.md, "Numbers") in a short form: it measures the
+/// bridge and both bare pairs, says what CPU each part took, and leaves neither domain
+/// behind nor its scratch directory.
+#[test]
+fn the_bridge_bench_measures_both_paths_and_leaves_nothing() {
+    let bench = Command::new(GPRL)
+        .args(["bench", "bridge", "--rounds", "1", "--episodes", "5000"])
+        .args(["--samples", "5", "--steps", "50"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start gprl bench bridge");
+    let pid = bench.id();
+    let output = bench.wait_with_output().expect("gprl bench bridge");
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr),
+    );
+    assert!(
+        output.status.success(),
+        "{}\n{stdout}\n{stderr}",
+        output.status
+    );
+    // The first word after `label` on the `nth` line that starts with it.
+    let word_after = |text: &str, label: &str, nth: usize| -> String {
+        let line = text
+            .lines()
+            .filter(|line| line.contains(label))
+            .nth(nth)
+            .unwrap_or_else(|| panic!("no line {nth} with {label:?} in\n{text}"));
+        let rest = &line[line.find(label).expect("found") + label.len()..];
+        rest.split([' ', ':', ',', ';'])
+            .find(|word| !word.is_empty())
+            .expect("a word after the label")
+            .to_owned()
+    };
+    // Each path's rate (its first line), then its CPU an episode (its second).
+    for path in [
+        "across the bridge",
+        "bare zenoh pair, two processes",
+        "bare zenoh pair, one process",
+    ] {
+        for (nth, what) in [(0, "episodes a second"), (1, "µs of CPU an episode")] {
+            let figure: f64 = word_after(&stdout, path, nth).parse().expect("a number");
+            assert!(figure > 0.0, "{path}: {what} {figure}\n{stdout}");
+        }
+    }
+    // The bridge's parts add up to its whole (one round: no medians in between; a part
+    // may read 0, the clock counting 10 ms ticks).
+    let parts: f64 = [
+        "the bench's worker and learner",
+        "the rollout host's bridge",
+        "the learner host's bridge",
+    ]
+    .iter()
+    .map(|part| {
+        word_after(&stdout, part, 0)
+            .parse::<f64>()
+            .expect("a number")
+    })
+    .sum();
+    let whole: f64 = word_after(&stdout, "across the bridge", 1)
+        .parse()
+        .expect("a number");
+    assert!(
+        (parts - whole).abs() < 0.2,
+        "parts {parts}, whole {whole}\n{stdout}"
+    );
+    for domain in ["the learner host's domain", "the rollout host's"] {
+        let run: RunId = word_after(&stderr, domain, 0).parse().expect("a run id");
+        assert_left_nothing(run);
+    }
+    let scratch = std::env::temp_dir().join(format!("gprl-bench-bridge-{pid}"));
+    assert!(!scratch.exists(), "{} left", scratch.display());
+}

@@ -31,8 +31,10 @@ pub enum BenchWhat {
 #[derive(Args, Debug)]
 #[cfg_attr(not(feature = "bridge"), allow(dead_code))] // read by the bridge's bench only
 pub struct BridgeBenchArgs {
-    /// Episodes per throughput round.
-    #[arg(long, default_value_t = 5000)]
+    /// Episodes per throughput round (at ~100 000 a second, the default's round lasts
+    /// ~2 s: long enough for the CPU clock's 10 ms ticks, and past the first moments of
+    /// TCP and the schedulers, which a round of 5 000 was mostly made of).
+    #[arg(long, default_value_t = 200_000)]
     pub episodes: usize,
     /// Steps of each episode (mountain car: 2 state values, 1 action, 1 reward a step).
     #[arg(long, default_value_t = 200)]

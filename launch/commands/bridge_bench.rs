@@ -83,8 +83,11 @@ pub fn run(args: &BridgeBenchArgs) -> Result<()> {
     let scratch = Scratch::new()?;
     let hosts = Hosts::start(&config, &scratch.0)?;
     eprintln!(
-        "bench bridge: {} steps an episode, {network_bytes} bytes on the network; load {}",
+        "bench bridge: {} steps an episode, {network_bytes} bytes on the network; the \
+         learner host's domain {}, the rollout host's {}; load {}",
         args.steps,
+        hosts.learner_run,
+        hosts.rollout_run,
         load()
     );
     let measured = measure_rounds(args, &hosts, &values, network_bytes);
@@ -146,7 +149,13 @@ fn measure_rounds(
     for round in 0..args.rounds {
         let bridged = hosts.measure(&ends, values, header, episodes, args.samples)?;
         let bare = measure_bare(network_bytes, episodes, args.samples)?;
-        let across = hosts.far_end.pair.throughput(network_bytes, episodes)?;
+        let (across, across_cpu) = cpu_over(
+            &[
+                ("its publisher", hosts.far_end.process.pids()),
+                ("its subscriber", vec![std::process::id()]),
+            ],
+            || Ok(hosts.far_end.pair.throughput(network_bytes, episodes)?),
+        )?;
         let per_s = |d: Duration| episodes as f64 / d.as_secs_f64();
         eprintln!(
             "round {}: bridge {:.0} episodes/s, bare {:.0} messages/s in one process, \
@@ -160,6 +169,7 @@ fn measure_rounds(
             bridged,
             bare,
             across,
+            across_cpu,
         });
     }
     // Dropping the request channel (with `ends`) ends the worker thread.
@@ -202,18 +212,43 @@ impl Ends {
 }
 
 /// One round: the bridge, the bare pair in one process, the bare pair across two (its
-/// throughput).
+/// throughput and the CPU it took).
 struct Round {
     bridged: Figures,
     bare: Figures,
     across: Duration,
+    across_cpu: PartsCpu,
+}
+
+/// The CPU seconds each part of a path (its processes) used over a throughput phase.
+type PartsCpu = Vec<(&'static str, f64)>;
+
+/// Run `phase` and say what CPU each of `parts` (a name and its processes) used meanwhile.
+fn cpu_over<T>(
+    parts: &[(&'static str, Vec<u32>)],
+    phase: impl FnOnce() -> Result<T>,
+) -> Result<(T, PartsCpu)> {
+    let used = |pids: &[u32]| -> f64 {
+        pids.iter()
+            .filter_map(|&pid| cpu::of_process(pid))
+            .map(|t| t.total_s())
+            .sum()
+    };
+    let before: Vec<f64> = parts.iter().map(|(_, pids)| used(pids)).collect();
+    let value = phase()?;
+    let spent = parts
+        .iter()
+        .zip(before)
+        .map(|((name, pids), before)| (*name, used(pids) - before))
+        .collect();
+    Ok((value, spent))
 }
 
 /// One round's figures of one side.
 struct Figures {
     throughput: Duration,
-    /// CPU seconds the learner host's bridge spent over the throughput phase (bridge only).
-    ingest_cpu_s: f64,
+    /// The CPU each part of the path used over the throughput phase.
+    cpu: PartsCpu,
     /// Publication to receipt (bridge), put to arrival (bare).
     one_way: Vec<Duration>,
     /// zenoh's round trip (bare only).
@@ -223,9 +258,12 @@ struct Figures {
 fn measure_bare(bytes: usize, episodes: usize, samples: usize) -> Result<Figures> {
     let endpoint: Endpoint = format!("tcp/127.0.0.1:{}", free_port()?).parse()?;
     let pair = BarePair::open(&endpoint)?;
+    let (throughput, cpu) = cpu_over(&[("both its sessions", vec![std::process::id()])], || {
+        Ok(pair.throughput(bytes, episodes)?)
+    })?;
     Ok(Figures {
-        throughput: pair.throughput(bytes, episodes)?,
-        ingest_cpu_s: 0.0,
+        throughput,
+        cpu,
         one_way: pair.one_way(bytes, samples)?,
         round_trip: pair.round_trips(bytes, samples)?,
     })
@@ -404,21 +442,26 @@ impl Hosts {
         next += 1;
         receive("the round's first episode")?;
 
-        let cpu_before = self.learner_bridge_cpu_s();
-        let start = Instant::now();
-        let (ask, answer) = &ends.burst;
-        ask.send(next)
-            .map_err(|_| anyhow::anyhow!("the bench's worker thread is gone"))?;
-        let received = (0..episodes).try_for_each(|i| {
-            receive(&format!("episode {} of {episodes} of the round", i + 1)).map(drop)
-        });
-        // The worker's failure explains a receiver that waited in vain.
-        answer
-            .recv()
-            .map_err(|_| anyhow::anyhow!("the bench's worker thread is gone"))??;
-        received?;
-        let throughput = start.elapsed();
-        let ingest_cpu = self.learner_bridge_cpu_s() - cpu_before;
+        let parts = [
+            ("the bench's worker and learner", vec![std::process::id()]),
+            ("the rollout host's bridge", self.rollout_bridge.pids()),
+            ("the learner host's bridge", self.learner_bridge.pids()),
+        ];
+        let (throughput, cpu) = cpu_over(&parts, || {
+            let start = Instant::now();
+            let (ask, answer) = &ends.burst;
+            ask.send(next)
+                .map_err(|_| anyhow::anyhow!("the bench's worker thread is gone"))?;
+            let received = (0..episodes).try_for_each(|i| {
+                receive(&format!("episode {} of {episodes} of the round", i + 1)).map(drop)
+            });
+            // The worker's failure explains a receiver that waited in vain.
+            answer
+                .recv()
+                .map_err(|_| anyhow::anyhow!("the bench's worker thread is gone"))??;
+            received?;
+            Ok(start.elapsed())
+        })?;
         next += episodes as u64;
 
         let mut one_way = Vec::with_capacity(samples);
@@ -434,7 +477,7 @@ impl Hosts {
         self.next_index.set(next + samples as u64);
         Ok(Figures {
             throughput,
-            ingest_cpu_s: ingest_cpu,
+            cpu,
             one_way,
             round_trip: Vec::new(),
         })
@@ -454,16 +497,6 @@ impl Hosts {
                     )
                 },
             )
-    }
-
-    /// The CPU seconds the learner host's bridge has used so far.
-    fn learner_bridge_cpu_s(&self) -> f64 {
-        self.learner_bridge
-            .pids()
-            .into_iter()
-            .filter_map(cpu::of_process)
-            .map(|t| t.total_s())
-            .sum()
     }
 
     /// Stop the rollout host's bridge (it sends its closing report), then the learner
@@ -626,7 +659,6 @@ fn print_figures(args: &BridgeBenchArgs, bytes: usize, rounds: &[Round]) {
     let bridge: Vec<&Figures> = rounds.iter().map(|r| &r.bridged).collect();
     let bare: Vec<&Figures> = rounds.iter().map(|r| &r.bare).collect();
     let per_s = |f: &Figures| args.episodes as f64 / f.throughput.as_secs_f64();
-    let cpu_us = |f: &Figures| f.ingest_cpu_s * 1e6 / args.episodes as f64;
     println!(
         "\n{} rounds; {} episodes of {} steps a round ({bytes} bytes each on the network), \
          {} timed one at a time",
@@ -672,10 +704,24 @@ fn print_figures(args: &BridgeBenchArgs, bytes: usize, rounds: &[Round]) {
         ratios.join(", ")
     );
     println!(
-        "  the learner host's bridge: {:.1} µs of CPU an episode while it moved them \
-         (median of rounds; the clock counts 10 ms ticks)",
-        median(&bridge, cpu_us)
+        "CPU an episode while they moved, µs (medians of rounds; the clock counts 10 ms ticks)"
     );
+    for (name, parts) in [
+        (
+            "across the bridge",
+            rounds.iter().map(|r| &r.bridged.cpu).collect::<Vec<_>>(),
+        ),
+        (
+            "bare zenoh pair, two processes",
+            rounds.iter().map(|r| &r.across_cpu).collect(),
+        ),
+        (
+            "bare zenoh pair, one process",
+            rounds.iter().map(|r| &r.bare.cpu).collect(),
+        ),
+    ] {
+        println!("  {name:<32} {}", cpu_per_episode(&parts, args.episodes));
+    }
     println!("latency, µs (all rounds pooled)   median       p99");
     for (name, side, round_trip) in [
         ("bare zenoh, one way", &bare, false),
@@ -697,6 +743,31 @@ fn print_figures(args: &BridgeBenchArgs, bytes: usize, rounds: &[Round]) {
         let at = |q: f64| all[((all.len() - 1) as f64 * q).round() as usize].as_secs_f64() * 1e6;
         println!("  {name:<28} {:>9.0} {:>9.0}", at(0.5), at(0.99));
     }
+}
+
+/// The CPU a path took an episode (median over rounds), in all and by part: "24.1: the
+/// rollout host's bridge 7.7, …".
+fn cpu_per_episode(rounds: &[&PartsCpu], episodes: usize) -> String {
+    let per_episode = |seconds: f64| seconds * 1e6 / episodes as f64;
+    let total = median_of(
+        rounds
+            .iter()
+            .map(|parts| per_episode(parts.iter().map(|(_, s)| s).sum())),
+    );
+    let parts: Vec<String> = rounds
+        .first()
+        .map(|first| {
+            first
+                .iter()
+                .enumerate()
+                .map(|(i, (name, _))| {
+                    let part = median_of(rounds.iter().map(|parts| per_episode(parts[i].1)));
+                    format!("{name} {part:.1}")
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    format!("{total:>5.1}: {}", parts.join(", "))
 }
 
 /// The median over rounds of `value`.

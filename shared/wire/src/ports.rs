@@ -18,7 +18,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::port::SendError;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo, SendError};
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
@@ -157,6 +157,7 @@ impl<T: Item, H: Header> Channel<T, H> {
             .initial_max_slice_len(max_len.max(1))
             .allocation_strategy(AllocationStrategy::Static)
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(wait_for_room)
             .create()
             .map_err(|e| WireError::ipc("create a publisher", e))?;
         let notifier = self
@@ -236,7 +237,27 @@ impl<T: Item, H: Header> Sender<T, H> {
         })
     }
 
-    /// Wake the receivers of samples sent with [`Self::send_slice_unannounced`].
+    /// [`Self::send_slice_unannounced`] for a sample whose item `i` is `item(i)`: each
+    /// item is written once, where `send_slice` first sets them all to their default
+    /// (for an episode relayed from the network, a memset of its size apiece).
+    pub fn send_from_fn_unannounced(
+        &self,
+        len: usize,
+        header: H,
+        mut item: impl FnMut(usize) -> T,
+    ) -> Result<usize, WireError> {
+        resumed(|| {
+            let mut sample = self
+                .publisher
+                .loan_slice_uninit(len)
+                .map_err(|e| WireError::ipc("loan a sample", e))?;
+            *sample.user_header_mut() = header;
+            Ok(sample.write_from_fn(&mut item).send())
+        })
+    }
+
+    /// Wake the receivers of samples sent with [`Self::send_slice_unannounced`] or
+    /// [`Self::send_from_fn_unannounced`].
     pub fn wake_receivers(&self) -> Result<(), WireError> {
         self.notify()
     }
@@ -278,6 +299,30 @@ impl<T: Item, H: Header> Sender<T, H> {
             .update_connections()
             .map_err(|e| WireError::ipc("update connections", e))
     }
+}
+
+/// How many times a sender looks for room at a full receiver before it naps between looks.
+const LOOKS_BEFORE_NAPPING: u64 = 16;
+/// The nap between two looks for room.
+const NAP: Duration = Duration::from_micros(20);
+
+/// How a sender waits for room at a full receiver: a few quick looks, then a nap between
+/// looks, until there is room; given up on once a stop signal came (the sample then
+/// reaches one receiver fewer, and the caller sees it undelivered).
+///
+/// iceoryx2's own wait yields the core 10 000 times before it sleeps, and a yield is no
+/// rest when the receiver waits for that very core: on a host with fewer cores than busy
+/// threads a waiting worker takes turns from the processes it waits for (in `gprl bench
+/// bridge` on two cores, the bench's worker thread took 29 % of a core so; napping, 21 %
+/// while more episodes crossed).
+fn wait_for_room(info: &BackpressureInfo) -> BackpressureAction {
+    if crate::run::stop_signal().is_some() {
+        return BackpressureAction::DiscardData;
+    }
+    if info.retries >= LOOKS_BEFORE_NAPPING {
+        std::thread::sleep(NAP);
+    }
+    BackpressureAction::Retry
 }
 
 /// How many times in a row a send cut short by a signal is made again.
