@@ -236,8 +236,7 @@ impl LearnerBridge {
                 let episodes = match codec::split_batch(message.bytes()) {
                     Ok(episodes) => episodes,
                     Err(refused) => {
-                        host.status.refused += refused.announced;
-                        receipts.record(host_id, host.status.received, host.status.refused);
+                        host.count_refused(host_id, refused.announced, &receipts);
                         eprintln!(
                             "bridge: refused {} episode(s) of host {host_id}: {}",
                             refused.announced, refused.error
@@ -259,8 +258,7 @@ impl LearnerBridge {
                             });
                         }
                         Ok(header) => {
-                            host.status.refused += 1;
-                            receipts.record(host_id, host.status.received, host.status.refused);
+                            host.count_refused(host_id, 1, &receipts);
                             eprintln!(
                                 "bridge: refused an episode of host {host_id}: run {:016x} \
                                  worker {} is not one of its workers in this run",
@@ -268,8 +266,7 @@ impl LearnerBridge {
                             );
                         }
                         Err(err) => {
-                            host.status.refused += 1;
-                            receipts.record(host_id, host.status.received, host.status.refused);
+                            host.count_refused(host_id, 1, &receipts);
                             eprintln!("bridge: refused an episode of host {host_id}: {err}");
                         }
                     }
@@ -289,8 +286,7 @@ impl LearnerBridge {
                     break;
                 }
                 if let Some(host) = ledger.hosts.get_mut(&next.host) {
-                    host.status.received += 1;
-                    receipts.record(next.host, host.status.received, host.status.refused);
+                    host.count_received(next.host, 1, &receipts);
                 }
                 pending.pop_front();
                 busy = true;

@@ -44,6 +44,21 @@ pub struct Host {
     pub awaited_until: Option<Instant>,
 }
 
+impl Host {
+    /// Count `n` more of host `id`'s episodes handed to the learner: in its status and, at
+    /// once, in `receipts`, which a replacement of this bridge reads.
+    pub fn count_received(&mut self, id: u32, n: u64, receipts: &Receipts) {
+        self.status.received += n;
+        receipts.record(id, self.status.received, self.status.refused);
+    }
+
+    /// Count `n` more of host `id`'s episodes refused, as [`Self::count_received`] does.
+    pub fn count_refused(&mut self, id: u32, n: u64, receipts: &Receipts) {
+        self.status.refused += n;
+        receipts.record(id, self.status.received, self.status.refused);
+    }
+}
+
 /// Where a joining host's workers go.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Admission {
@@ -332,7 +347,10 @@ mod tests {
         ledger.hosts.get_mut(&1).unwrap().status.forwarded = 9;
         ledger.save(dir.path(), true).unwrap();
         // Handed over after the ledger was last written: only the receipts know.
-        receipts.record(1, 8, 1);
+        let host = ledger.hosts.get_mut(&1).unwrap();
+        host.count_received(1, 7, &receipts);
+        host.count_refused(1, 1, &receipts);
+        host.count_received(1, 1, &receipts);
         let back = Ledger::load(dir.path(), &receipts).unwrap();
         assert_eq!(back.slots, ledger.slots);
         let status = &back.hosts[&1].status;
