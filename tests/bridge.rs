@@ -519,6 +519,65 @@ fn a_killed_rollout_host_is_counted_and_a_new_one_takes_its_place() {
     assert_eq!(count(&summary, "duplicate_episodes"), 0, "{summary}");
 }
 
+#[test]
+fn a_rollout_host_whose_worker_dies_joins_again_and_the_run_ends() {
+    // No local worker: the run waits while its one worker slot has no host.
+    let listening = ListeningHost::start("bridge-host-worker-died", &["--episodes", "300"]);
+    let (host, first_run) = listening.join_and_cross("host");
+    let worker = bridge_hosts(&listening.out)[0]["workers"][0]
+        .as_u64()
+        .expect("the host's worker number") as u32;
+    let pid = service_pid(first_run, "worker", worker).expect("the host's worker");
+    kill(pid);
+    wait_for_hosts(
+        &listening.out,
+        Duration::from_secs(60),
+        "the host back under a new number, its episodes crossing",
+        |hosts| hosts.len() == 2 && count(&hosts[1], "received") > 0,
+    );
+    let second_run = host.local_run().expect("the host's new domain");
+    assert_ne!(second_run, first_run, "a domain of its own for each place");
+    // Its first domain went when it left.
+    assert_left_nothing(first_run);
+    let (status, host_stderr) = host.finish(Duration::from_secs(300));
+    assert!(status.success(), "the host failed: {status}\n{host_stderr}");
+    assert!(
+        host_stderr.contains(&format!("the worker {worker} of host 1 died"))
+            && host_stderr.contains("joining again"),
+        "{host_stderr}"
+    );
+    let (status, stderr) = listening.learner.finish(Duration::from_secs(60));
+    assert!(
+        status.success(),
+        "the learner host failed: {status}\n{stderr}"
+    );
+    assert_left_nothing(second_run);
+    let summary = summary(&listening.out);
+    let hosts = summary["hosts"].as_array().expect("hosts");
+    assert_eq!(hosts.len(), 2, "{summary}");
+    let (before, after) = (&hosts[0], &hosts[1]);
+    assert_eq!(
+        before["workers"], after["workers"],
+        "the same worker number"
+    );
+    // It left in order: its bridge forwarded what the dead worker had published and
+    // said it closed; nothing it forwarded went missing.
+    assert_eq!(before["closed"], Value::Bool(true), "{before}");
+    assert_eq!(
+        count(before, "received"),
+        count(before, "forwarded"),
+        "{before}"
+    );
+    assert_eq!(count(before, "lost"), 0, "{before}");
+    assert_eq!(after["closed"], Value::Bool(true), "{after}");
+    assert_eq!(
+        count(after, "received"),
+        count(after, "published"),
+        "{after}"
+    );
+    assert_eq!(count(&summary, "duplicate_episodes"), 0, "{summary}");
+}
+
 /// REINFORCE on the pole, E = 4: one local worker, one joined.
 const ON_POLICY_POLE: &str = "[run]\nenv = \"pole\"\nalgorithm = \"reinforce\"\nseed = 5\n\
                               steps = 3000\n[evaluation]\nepisodes = 2\n";

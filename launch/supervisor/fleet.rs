@@ -25,8 +25,28 @@ use crate::output::CHECKPOINT_FILE;
 pub const GRACE: Duration = Duration::from_millis(1500);
 /// A service that dies this many times within [`FAULT_WINDOW`] stops the run: its fault
 /// repeats, and restarting it again would loop forever.
-const MAX_DEATHS: usize = 3;
-const FAULT_WINDOW: Duration = Duration::from_secs(10);
+pub const MAX_DEATHS: usize = 3;
+pub const FAULT_WINDOW: Duration = Duration::from_secs(10);
+
+/// A service's (or a rollout host's) recent deaths, to tell a fault that repeats.
+#[derive(Debug, Default)]
+pub struct Deaths(VecDeque<Instant>);
+
+impl Deaths {
+    /// Count a death now; whether it makes [`MAX_DEATHS`] within [`FAULT_WINDOW`].
+    pub fn one_too_many(&mut self) -> bool {
+        let now = Instant::now();
+        self.0.push_back(now);
+        while self
+            .0
+            .front()
+            .is_some_and(|t| now.duration_since(*t) > FAULT_WINDOW)
+        {
+            self.0.pop_front();
+        }
+        self.0.len() >= MAX_DEATHS
+    }
+}
 
 /// What a child process is to the run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -78,7 +98,7 @@ pub struct Fleet<'a> {
     /// How often each worker pair has been started.
     starts: Vec<u64>,
     /// Recent deaths of each service.
-    deaths: BTreeMap<Role, VecDeque<Instant>>,
+    deaths: BTreeMap<Role, Deaths>,
     pub restarts: Restarts,
     /// Joined rollout hosts run some of the workers (`--listen`).
     remote: Option<RemoteHosts>,
@@ -314,22 +334,12 @@ impl<'a> Fleet<'a> {
 
     /// Record a death; fail when the same service died too often too fast.
     fn note_death(&mut self, exit: &Exit<Role>) -> Result<()> {
-        let now = Instant::now();
-        let deaths = self.deaths.entry(exit.role).or_default();
-        deaths.push_back(now);
-        while deaths
-            .front()
-            .is_some_and(|t| now.duration_since(*t) > FAULT_WINDOW)
-        {
-            deaths.pop_front();
-        }
-        if deaths.len() >= MAX_DEATHS {
+        if self.deaths.entry(exit.role).or_default().one_too_many() {
             bail!(
-                "the {} died {} times within {} s (last: {}): its fault repeats, so the run is \
-                 stopped; once the cause is fixed, `gprl run --resume {}` continues from the \
-                 learner's last checkpoint",
+                "the {} died {MAX_DEATHS} times within {} s (last: {}): its fault repeats, so \
+                 the run is stopped; once the cause is fixed, `gprl run --resume {}` continues \
+                 from the learner's last checkpoint",
                 exit.role,
-                deaths.len(),
                 FAULT_WINDOW.as_secs(),
                 exit.status,
                 self.out.display()

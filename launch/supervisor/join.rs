@@ -11,20 +11,25 @@
 //! - the learner host goes away (its liveliness token lapses: at once when its
 //!   connection closes, after the session lease of 10 s when it falls silent):
 //!   everything stops, the host's files are removed, exit 1;
-//! - a service of this host dies: the host stops the same way (exit 1). It does not
-//!   replace its own services; joined again, it gets free worker numbers and the latest
-//!   snapshot.
+//! - a service of this host dies: the host stops the others in order (its bridge's
+//!   closing report frees its workers' numbers at the learner host) and joins again, as
+//!   a host started anew would: free worker numbers, a domain of its own, the latest
+//!   snapshot. Three deaths within ten seconds, as for the learner host's services, stop
+//!   it (exit 1), and so does any death in a `--deterministic` run, whose schedule has no
+//!   place for a new worker.
 
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
+use gprl_bridge::codec::Welcome;
 use gprl_bridge::joining::{Membership, RunEnd};
+use gprl_bridge::network::Endpoint;
 use gprl_bridge::BridgeError;
 use gprl_wire::messages::incarnation_of;
 use gprl_wire::{run as wire_run, RunId, RunServices, ServiceNames};
 
-use super::fleet::{Role, GRACE};
+use super::fleet::{Deaths, Role, FAULT_WINDOW, GRACE, MAX_DEATHS};
 use super::run::{limits_of, RUN_ID_FILE};
 use super::{Children, ServiceArgs};
 use crate::commands::bridge::{credentials, endpoint};
@@ -47,21 +52,93 @@ pub fn join(args: &JoinArgs) -> Result<()> {
     let patience = Duration::from_secs(args.patience_s);
     let membership = Membership::connect(&learner, auth.as_ref(), patience)
         .with_context(|| format!("connect to {learner}"))?;
-    let welcome = match membership.join(&learner, args.workers, patience) {
-        Err(BridgeError::Refused(reason)) => {
-            return Err(bad_input(format!("the learner host refused: {reason}")))
+    let mut deaths = Deaths::default();
+    let mut rejoining = false;
+    let mut watch = None;
+    let mut out = args.out.clone();
+    loop {
+        let welcome = ask_for_a_place(&membership, &learner, args, patience, rejoining)?;
+        let run: RunId = welcome
+            .run_id
+            .parse()
+            .context("the learner host's run id")?;
+        let watch = match &mut watch {
+            Some(watch) => watch,
+            None => watch.insert(membership.watch(run)?),
+        };
+        // One directory for the whole `gprl join`, named after its first place.
+        let out = out
+            .get_or_insert_with(|| {
+                PathBuf::from(format!("runs/join-{}-host{}", welcome.run_id, welcome.host))
+            })
+            .clone();
+        let (config, host) = take_place(&welcome, run, args, &out)?;
+        let result = supervise(&config, &host, watch);
+        let cleaned = wire_run::clean_dead_nodes(host.local)
+            .and_then(|_| wire_run::release_domain(host.local));
+        let outcome = result?;
+        cleaned.context("clean up this host's shared memory")?;
+        match outcome {
+            Outcome::Ended(RunEnd::Stopped) => {
+                eprintln!("host {}: the run ended", host.number);
+                return Ok(());
+            }
+            Outcome::Ended(RunEnd::LearnerGone) => bail!(
+                "the learner host is gone: stopped this host's services and removed their files"
+            ),
+            Outcome::Ended(RunEnd::Failed(reason)) => {
+                bail!("the run failed on the learner host ({reason}): stopped this host's services")
+            }
+            Outcome::Died(death) if config.run.deterministic => bail!(
+                "{death}: stopped this host (a --deterministic run's schedule cannot take a \
+                 new worker)"
+            ),
+            Outcome::Died(death) if deaths.one_too_many() => bail!(
+                "{death}: stopped this host ({MAX_DEATHS} deaths within {} s)",
+                FAULT_WINDOW.as_secs()
+            ),
+            Outcome::Died(death) => {
+                eprintln!("{death}: stopped this host's services; joining again");
+                rejoining = true;
+            }
         }
-        other => other?,
-    };
-    let run: RunId = welcome
-        .run_id
-        .parse()
-        .context("the learner host's run id")?;
-    let watch = membership.watch(run)?;
-    let out = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from(format!("runs/join-{}-host{}", welcome.run_id, welcome.host))
-    });
-    std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
+    }
+}
+
+/// The learner host's answer to a join: a place in its run. A host joining again after a
+/// death asks until its old workers' numbers are free again (the learner host frees them
+/// when the old bridge's liveliness token goes, which may reach it after the new request).
+fn ask_for_a_place(
+    membership: &Membership,
+    learner: &Endpoint,
+    args: &JoinArgs,
+    patience: Duration,
+    again: bool,
+) -> Result<Welcome> {
+    let deadline = Instant::now() + patience;
+    loop {
+        match membership.join(learner, args.workers, patience) {
+            Err(BridgeError::Refused(reason)) if again && Instant::now() < deadline => {
+                eprintln!("the learner host refused ({reason}); asking again");
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            Err(BridgeError::Refused(reason)) => {
+                return Err(bad_input(format!("the learner host refused: {reason}")))
+            }
+            other => return Ok(other?),
+        }
+    }
+}
+
+/// Write what the learner host gave into `out` (its configuration as received and as
+/// run, its run id, this host's own domain's id) and make this host's part of the run.
+fn take_place(
+    welcome: &Welcome,
+    run: RunId,
+    args: &JoinArgs,
+    out: &Path,
+) -> Result<(config::RunConfig, Host)> {
+    std::fs::create_dir_all(out).with_context(|| format!("create {}", out.display()))?;
     // The learner host's configuration, with this host's own layout.
     let received = out.join("learner-config.toml");
     std::fs::write(&received, &welcome.config_toml)
@@ -80,6 +157,7 @@ pub fn join(args: &JoinArgs) -> Result<()> {
         welcome.preset, welcome.host, welcome.workers
     );
 
+    // A domain of its own for each place: `run_id` names the current one.
     let local = RunId::fresh();
     std::fs::write(out.join(RUN_ID_FILE), format!("{local}\n"))
         .with_context(|| format!("write {}", out.join(RUN_ID_FILE).display()))?;
@@ -99,22 +177,14 @@ pub fn join(args: &JoinArgs) -> Result<()> {
         auth: args.auth.clone(),
         config_path,
     };
-    let result = supervise(&config, &host, &watch);
-    let cleaned = wire_run::clean_dead_nodes(local).and_then(|_| wire_run::release_domain(local));
-    let end = result?;
-    cleaned.context("clean up this host's shared memory")?;
-    match end {
-        RunEnd::Stopped => {
-            eprintln!("host {}: the run ended", host.number);
-            Ok(())
-        }
-        RunEnd::LearnerGone => {
-            bail!("the learner host is gone: stopped this host's services and removed their files")
-        }
-        RunEnd::Failed(reason) => {
-            bail!("the run failed on the learner host ({reason}): stopped this host's services")
-        }
-    }
+    Ok((config, host))
+}
+
+/// How this host's part of the run ended.
+enum Outcome {
+    Ended(RunEnd),
+    /// One of its services died (what died, and how): the others were stopped in order.
+    Died(String),
 }
 
 /// This host's part of the run.
@@ -133,7 +203,7 @@ fn supervise(
     config: &config::RunConfig,
     host: &Host,
     watch: &gprl_bridge::joining::RunWatch,
-) -> Result<RunEnd> {
+) -> Result<Outcome> {
     let node = wire_run::node(host.local, "launcher")?;
     let services = RunServices::create(&node, &ServiceNames::new(host.local), limits_of(config)?)
         .context("create this host's services")?;
@@ -170,39 +240,48 @@ fn supervise(
         ]);
         children.spawn(Role::Worker(worker), "worker", &service, &worker_args)?;
     }
-    let end = loop {
+    let outcome = loop {
         if let Some(end) = watch.ended()? {
-            break end;
+            break Outcome::Ended(end);
         }
         if let Some(exit) = children.reap()?.into_iter().next() {
-            bail!(
-                "the {} of host {} died ({}): stopped this host; `gprl join` again to rejoin",
-                exit.role,
-                host.number,
-                exit.status
-            );
+            break Outcome::Died(format!(
+                "the {} of host {} died ({})",
+                exit.role, host.number, exit.status
+            ));
         }
         if wire_run::stop_requested(&node) {
             bail!("interrupted: stopped this host's services");
         }
         std::thread::sleep(TICK);
     };
-    // Workers first, so that the bridge forwards everything they sent before it closes.
+    // Workers first, so that the bridge forwards everything they sent before it closes
+    // (and, after a death, its host's closing report, which frees its workers' numbers).
     let mut unclean = children.stop_where(|role| matches!(role, Role::Worker(_)));
     unclean.extend(children.stop_where(|role| matches!(role, Role::Simulator(_))));
     unclean.extend(children.stop_where_within(|role| *role == Role::Bridge, BRIDGE_GRACE));
     drop(children);
     drop(services);
+    let end = match outcome {
+        Outcome::Died(death) if unclean.is_empty() => return Ok(Outcome::Died(death)),
+        Outcome::Died(death) => {
+            let unclean = unclean.join(", ");
+            return Ok(Outcome::Died(format!(
+                "{death}; {unclean} did not stop cleanly"
+            )));
+        }
+        Outcome::Ended(end) => end,
+    };
     if end == RunEnd::Stopped && !unclean.is_empty() {
         // A bridge blocked on a learner host that went away while this host stopped (it
         // said stop and then failed) cannot finish forwarding: the reason is the learner
         // host's going.
         if watch.learner_gone()? {
-            return Ok(RunEnd::LearnerGone);
+            return Ok(Outcome::Ended(RunEnd::LearnerGone));
         }
         bail!("services did not stop cleanly: {}", unclean.join(", "));
     }
-    Ok(end)
+    Ok(Outcome::Ended(end))
 }
 
 fn path_arg(path: &Path) -> String {
