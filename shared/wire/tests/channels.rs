@@ -176,14 +176,7 @@ fn a_sender_gone_before_the_receiver_looked_is_never_heard_from() {
 fn a_sender_the_receiver_has_not_looked_at_yet_keeps_one_buffer_and_drops_the_rest() {
     let run = RunId::fresh();
     let names = ServiceNames::new(run);
-    let limits = Limits {
-        workers: 1,
-        envs_per_worker: 1,
-        max_episode_steps: 10,
-        state_dim: 2,
-        action_dim: 1,
-        snapshot_bytes: 16,
-    };
+    let limits = ONE_WORKER;
     let buffer = limits.episode_sizing().buffer;
     {
         let launcher = run::node(run, "launcher").expect("node");
@@ -192,12 +185,7 @@ fn a_sender_the_receiver_has_not_looked_at_yet_keeps_one_buffer_and_drops_the_re
         let worker = run::node(run, "worker").expect("node");
         let channel = Channel::open(&worker, names.episodes().expect("name")).expect("open");
         let sender = channel.sender(4).expect("sender");
-        let header = |index| EpisodeHeader {
-            format: EPISODE_FORMAT,
-            run_id: run.0,
-            index,
-            ..EpisodeHeader::default()
-        };
+        let header = header_of(run);
 
         let reached: Vec<usize> = (0..buffer as u64 + 5)
             .map(|i| sender.send_copy(header(i), &[0.0; 4]).expect("send"))
@@ -216,6 +204,26 @@ fn a_sender_the_receiver_has_not_looked_at_yet_keeps_one_buffer_and_drops_the_re
     run::release_domain(run).expect("release");
 }
 
+/// A run of one worker with one environment and short episodes.
+const ONE_WORKER: Limits = Limits {
+    workers: 1,
+    envs_per_worker: 1,
+    max_episode_steps: 10,
+    state_dim: 2,
+    action_dim: 1,
+    snapshot_bytes: 16,
+};
+
+/// The header of run `run`'s episode number `index`.
+fn header_of(run: RunId) -> impl Fn(u64) -> EpisodeHeader + Copy + Send {
+    move |index| EpisodeHeader {
+        format: EPISODE_FORMAT,
+        run_id: run.0,
+        index,
+        ..EpisodeHeader::default()
+    }
+}
+
 /// The launcher continues every child with SIGCONT before it stops it with SIGTERM; a
 /// worker waiting for room at a full learner must go on waiting through the SIGCONT (it
 /// once failed in the moment between the two, and its run ended uncleanly).
@@ -224,25 +232,13 @@ fn a_send_waiting_for_room_goes_on_waiting_through_a_sigcont() {
     use std::os::unix::thread::JoinHandleExt;
     let run = RunId::fresh();
     let names = ServiceNames::new(run);
-    let limits = Limits {
-        workers: 1,
-        envs_per_worker: 1,
-        max_episode_steps: 10,
-        state_dim: 2,
-        action_dim: 1,
-        snapshot_bytes: 16,
-    };
+    let limits = ONE_WORKER;
     let buffer = limits.episode_sizing().buffer;
     {
         let launcher = run::node(run, "launcher").expect("node");
         let services = RunServices::create(&launcher, &names, limits).expect("services");
         let learner = services.episodes.receiver().expect("receiver");
-        let header = move |index| EpisodeHeader {
-            format: EPISODE_FORMAT,
-            run_id: run.0,
-            index,
-            ..EpisodeHeader::default()
-        };
+        let header = header_of(run);
         // The worker says when it has its sender and when the buffer is full; the main
         // thread, when the learner has looked (and so connected to that sender).
         let (worker_says, worker_said) = std::sync::mpsc::channel();
