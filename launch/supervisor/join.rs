@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use gprl_bridge::codec::Welcome;
-use gprl_bridge::joining::{Membership, RunEnd};
+use gprl_bridge::joining::{Membership, RunEnd, RunWatch};
 use gprl_bridge::network::Endpoint;
 use gprl_bridge::BridgeError;
 use gprl_wire::messages::incarnation_of;
@@ -53,11 +53,15 @@ pub fn join(args: &JoinArgs) -> Result<()> {
     let membership = Membership::connect(&learner, auth.as_ref(), patience)
         .with_context(|| format!("connect to {learner}"))?;
     let mut deaths = Deaths::default();
-    let mut rejoining = false;
-    let mut watch = None;
+    // Watched from the first place on: the run may end while this host joins again.
+    let mut watch: Option<RunWatch> = None;
     let mut out = args.out.clone();
     loop {
-        let welcome = ask_for_a_place(&membership, &learner, args, patience, rejoining)?;
+        let welcome = match ask_for_a_place(&membership, &learner, args, patience, watch.as_ref())?
+        {
+            Answer::Place(welcome) => welcome,
+            Answer::RunEnded(end) => return say_end(end, None),
+        };
         let run: RunId = welcome
             .run_id
             .parse()
@@ -79,16 +83,7 @@ pub fn join(args: &JoinArgs) -> Result<()> {
         let outcome = result?;
         cleaned.context("clean up this host's shared memory")?;
         match outcome {
-            Outcome::Ended(RunEnd::Stopped) => {
-                eprintln!("host {}: the run ended", host.number);
-                return Ok(());
-            }
-            Outcome::Ended(RunEnd::LearnerGone) => bail!(
-                "the learner host is gone: stopped this host's services and removed their files"
-            ),
-            Outcome::Ended(RunEnd::Failed(reason)) => {
-                bail!("the run failed on the learner host ({reason}): stopped this host's services")
-            }
+            Outcome::Ended(end) => return say_end(end, Some(host.number)),
             Outcome::Died(death) if config.run.deterministic => bail!(
                 "{death}: stopped this host (a --deterministic run's schedule cannot take a \
                  new worker)"
@@ -99,33 +94,62 @@ pub fn join(args: &JoinArgs) -> Result<()> {
             ),
             Outcome::Died(death) => {
                 eprintln!("{death}: stopped this host's services; joining again");
-                rejoining = true;
             }
         }
     }
 }
 
-/// The learner host's answer to a join: a place in its run. A host joining again after a
-/// death asks until its old workers' numbers are free again (the learner host frees them
-/// when the old bridge's liveliness token goes, which may reach it after the new request).
+/// `gprl join`'s end, after the run's end (`host`: the number this host had then).
+fn say_end(end: RunEnd, host: Option<u32>) -> Result<()> {
+    match end {
+        RunEnd::Stopped => {
+            match host {
+                Some(number) => eprintln!("host {number}: the run ended"),
+                None => eprintln!("the run ended while this host joined again"),
+            }
+            Ok(())
+        }
+        RunEnd::LearnerGone => {
+            bail!("the learner host is gone: stopped this host's services and removed their files")
+        }
+        RunEnd::Failed(reason) => {
+            bail!("the run failed on the learner host ({reason}): stopped this host's services")
+        }
+    }
+}
+
+/// What a request for a place in the run brought.
+enum Answer {
+    Place(Welcome),
+    /// The run ended while this host asked again.
+    RunEnded(RunEnd),
+}
+
+/// Ask the learner host for a place in its run. A host joining again after a death (it
+/// watches the run already) asks until its old workers' numbers are free again (the
+/// learner host frees them when the old bridge's liveliness token goes, which may reach
+/// it after the new request), or until the run ends.
 fn ask_for_a_place(
     membership: &Membership,
     learner: &Endpoint,
     args: &JoinArgs,
     patience: Duration,
-    again: bool,
-) -> Result<Welcome> {
+    watch: Option<&RunWatch>,
+) -> Result<Answer> {
     let deadline = Instant::now() + patience;
     loop {
+        if let Some(end) = watch.map(RunWatch::ended).transpose()?.flatten() {
+            return Ok(Answer::RunEnded(end));
+        }
         match membership.join(learner, args.workers, patience) {
-            Err(BridgeError::Refused(reason)) if again && Instant::now() < deadline => {
+            Err(BridgeError::Refused(reason)) if watch.is_some() && Instant::now() < deadline => {
                 eprintln!("the learner host refused ({reason}); asking again");
                 std::thread::sleep(Duration::from_millis(200));
             }
             Err(BridgeError::Refused(reason)) => {
                 return Err(bad_input(format!("the learner host refused: {reason}")))
             }
-            other => return Ok(other?),
+            other => return Ok(Answer::Place(other?)),
         }
     }
 }
@@ -199,11 +223,7 @@ struct Host {
     config_path: PathBuf,
 }
 
-fn supervise(
-    config: &config::RunConfig,
-    host: &Host,
-    watch: &gprl_bridge::joining::RunWatch,
-) -> Result<Outcome> {
+fn supervise(config: &config::RunConfig, host: &Host, watch: &RunWatch) -> Result<Outcome> {
     let node = wire_run::node(host.local, "launcher")?;
     let services = RunServices::create(&node, &ServiceNames::new(host.local), limits_of(config)?)
         .context("create this host's services")?;
