@@ -40,6 +40,8 @@ use crate::exit::bad_input;
 /// How long the bridge may take to forward the last episodes and report.
 const BRIDGE_GRACE: Duration = Duration::from_secs(5);
 const TICK: Duration = Duration::from_millis(50);
+/// How long one request of a host joining again waits for an answer.
+const ASK_AGAIN_FOR: Duration = Duration::from_secs(2);
 /// The file with the learner host's run id (this host's own is in `run_id`).
 const LEARNER_RUN_FILE: &str = "learner_run_id";
 
@@ -136,16 +138,26 @@ fn ask_for_a_place(
     patience: Duration,
     watch: Option<&RunWatch>,
 ) -> Result<Answer> {
+    let Some(watch) = watch else {
+        return match membership.join(learner, args.workers, patience) {
+            Err(BridgeError::Refused(reason)) => {
+                Err(bad_input(format!("the learner host refused: {reason}")))
+            }
+            other => Ok(Answer::Place(other?)),
+        };
+    };
+    // Again: in short tries, so that the run's end is seen between them.
     let deadline = Instant::now() + patience;
     loop {
-        if let Some(end) = watch.map(RunWatch::ended).transpose()?.flatten() {
+        if let Some(end) = watch.ended()? {
             return Ok(Answer::RunEnded(end));
         }
-        match membership.join(learner, args.workers, patience) {
-            Err(BridgeError::Refused(reason)) if watch.is_some() && Instant::now() < deadline => {
+        match membership.join(learner, args.workers, ASK_AGAIN_FOR) {
+            Err(BridgeError::Refused(reason)) if Instant::now() < deadline => {
                 eprintln!("the learner host refused ({reason}); asking again");
                 std::thread::sleep(Duration::from_millis(200));
             }
+            Err(BridgeError::NoAnswer(_)) if Instant::now() < deadline => {}
             Err(BridgeError::Refused(reason)) => {
                 return Err(bad_input(format!("the learner host refused: {reason}")))
             }
