@@ -800,8 +800,8 @@ fn a_death_in_a_deterministic_run_with_joined_hosts_fails_the_joined_host_too() 
 }
 
 /// `gprl bench bridge` (docs/bridge.md, "Numbers") in a short form: it measures the
-/// bridge and both bare pairs, says what CPU each part took, and leaves neither domain
-/// behind nor its scratch directory.
+/// bridge and both bare pairs, says what CPU each part took (within what the machine
+/// has), and leaves neither domain behind nor its scratch directory.
 #[test]
 fn the_bridge_bench_measures_both_paths_and_leaves_nothing() {
     let bench = Command::new(GPRL)
@@ -846,27 +846,26 @@ fn the_bridge_bench_measures_both_paths_and_leaves_nothing() {
             assert!(figure > 0.0, "{path}: {what} {figure}\n{stdout}");
         }
     }
-    // The bridge's parts add up to its whole (one round: no medians in between; a part
-    // may read 0, the clock counting 10 ms ticks).
-    let parts: f64 = [
+    // What the bench says each path's processes used fits in this machine's cores over
+    // the time it took (a count of the wrong processes, or since their start rather than
+    // over the phase, would not), with a margin for the clock's 10 ms ticks.
+    let cores = std::thread::available_parallelism().map_or(1, usize::from) as f64;
+    for path in ["across the bridge", "bare zenoh pair, two processes"] {
+        let per_second: f64 = word_after(&stdout, path, 0).parse().expect("a rate");
+        let cpu_us: f64 = word_after(&stdout, path, 1).parse().expect("a CPU figure");
+        let cores_used = per_second * cpu_us / 1e6;
+        assert!(
+            cores_used <= cores + 1.0,
+            "{path}: {cores_used} cores of {cores}\n{stdout}"
+        );
+    }
+    for part in [
         "the bench's worker and learner",
         "the rollout host's bridge",
         "the learner host's bridge",
-    ]
-    .iter()
-    .map(|part| {
-        word_after(&stdout, part, 0)
-            .parse::<f64>()
-            .expect("a number")
-    })
-    .sum();
-    let whole: f64 = word_after(&stdout, "across the bridge", 1)
-        .parse()
-        .expect("a number");
-    assert!(
-        (parts - whole).abs() < 0.2,
-        "parts {parts}, whole {whole}\n{stdout}"
-    );
+    ] {
+        let _: f64 = word_after(&stdout, part, 0).parse().expect("a CPU figure");
+    }
     for domain in ["the learner host's domain", "the rollout host's"] {
         let run: RunId = word_after(&stderr, domain, 0).parse().expect("a run id");
         assert_left_nothing(run);

@@ -182,15 +182,14 @@ fn write_episode(out: &mut Vec<u8>, header: &EpisodeHeader, values: &[f64]) {
 /// not checked here: the learner checks every episode it reads (`codec::read_episode`).
 pub fn decode_episode(bytes: &[u8]) -> Result<(EpisodeHeader, Vec<f64>), BridgeError> {
     let header = decode_episode_header(bytes)?;
-    let values = (0..episode_values(bytes))
-        .map(|i| episode_value(bytes, i))
-        .collect();
+    let mut values = vec![0.0; episode_values(bytes)];
+    copy_episode_values(bytes, &mut values);
     Ok((header, values))
 }
 
 /// The header of the episode in `bytes`, refused unless every byte is accounted for;
-/// its values stay where they are until [`episode_value`] reads them one by one where
-/// they go (the learner host's bridge: straight into a loaned shared-memory sample).
+/// its values stay where they are until [`copy_episode_values`] writes them where they
+/// go (the learner host's bridge: straight into a loaned shared-memory sample).
 pub fn decode_episode_header(bytes: &[u8]) -> Result<EpisodeHeader, BridgeError> {
     let mut reader = Reader::new(bytes, "episode");
     reader.expect_tag(EPISODE_TAG)?;
@@ -225,13 +224,15 @@ pub fn episode_values(bytes: &[u8]) -> usize {
     bytes.len().saturating_sub(EPISODE_HEADER_BYTES) / 8
 }
 
-/// Value `i` of the episode in `bytes` ([`decode_episode_header`] accepted it; `i` below
-/// [`episode_values`]).
-pub fn episode_value(bytes: &[u8], i: usize) -> f64 {
-    let at = EPISODE_HEADER_BYTES + 8 * i;
-    let mut bits = [0; 8];
-    bits.copy_from_slice(&bytes[at..at + 8]);
-    f64::from_le_bytes(bits)
+/// Write the values of the episode in `bytes` ([`decode_episode_header`] accepted it)
+/// into `out`, which has room for [`episode_values`] of them.
+pub fn copy_episode_values(bytes: &[u8], out: &mut [f64]) {
+    let values = bytes.get(EPISODE_HEADER_BYTES..).unwrap_or_default();
+    for (value, bytes) in out.iter_mut().zip(values.chunks_exact(8)) {
+        let mut bits = [0; 8];
+        bits.copy_from_slice(bytes);
+        *value = f64::from_bits(u64::from_le_bytes(bits));
+    }
 }
 
 /// A snapshot's header and its sample's bytes (the encoding, then the allotment), as one

@@ -275,10 +275,13 @@ impl LearnerBridge {
             let mut unannounced = 0;
             while let Some(next) = pending.front() {
                 let bytes = &next.message.bytes()[next.at.clone()];
-                let reached = episodes_to_learner.send_from_fn_unannounced(
+                let reached = episodes_to_learner.send_slice_unannounced(
                     codec::episode_values(bytes),
                     next.header,
-                    |i| codec::episode_value(bytes, i),
+                    |values| {
+                        codec::copy_episode_values(bytes, values);
+                        Ok::<_, BridgeError>(())
+                    },
                 )?;
                 // No receiver yet (the learner is starting or being replaced): try again
                 // later, as a worker does; the episode is never sent into the void.

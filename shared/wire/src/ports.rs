@@ -237,27 +237,7 @@ impl<T: Item, H: Header> Sender<T, H> {
         })
     }
 
-    /// [`Self::send_slice_unannounced`] for a sample whose item `i` is `item(i)`: each
-    /// item is written once, where `send_slice` first sets them all to their default
-    /// (for an episode relayed from the network, a memset of its size apiece).
-    pub fn send_from_fn_unannounced(
-        &self,
-        len: usize,
-        header: H,
-        mut item: impl FnMut(usize) -> T,
-    ) -> Result<usize, WireError> {
-        resumed(|| {
-            let mut sample = self
-                .publisher
-                .loan_slice_uninit(len)
-                .map_err(|e| WireError::ipc("loan a sample", e))?;
-            *sample.user_header_mut() = header;
-            Ok(sample.write_from_fn(&mut item).send())
-        })
-    }
-
-    /// Wake the receivers of samples sent with [`Self::send_slice_unannounced`] or
-    /// [`Self::send_from_fn_unannounced`].
+    /// Wake the receivers of samples sent with [`Self::send_slice_unannounced`].
     pub fn wake_receivers(&self) -> Result<(), WireError> {
         self.notify()
     }
@@ -312,9 +292,9 @@ const NAP: Duration = Duration::from_micros(20);
 ///
 /// iceoryx2's own wait yields the core 10 000 times before it sleeps, and a yield is no
 /// rest when the receiver waits for that very core: on a host with fewer cores than busy
-/// threads a waiting worker takes turns from the processes it waits for (in `gprl bench
-/// bridge` on two cores, the bench's worker thread took 29 % of a core so; napping, 21 %
-/// while more episodes crossed).
+/// threads a waiting worker takes turns from the processes it waits for (during `gprl
+/// bench bridge` on two cores, counted from /proc, the bench's worker thread took 29 % of
+/// a core so; napping, 21 % while more episodes crossed).
 fn wait_for_room(info: &BackpressureInfo) -> BackpressureAction {
     if crate::run::stop_signal().is_some() {
         return BackpressureAction::DiscardData;
@@ -331,15 +311,15 @@ const RESUMES: u32 = 16;
 /// Make `attempt` (loan, write and send one sample) again while its send was cut short by
 /// a signal that is not a stop request; returns the receivers the sample reached.
 ///
-/// A sender whose receiver's buffer is full waits for room (`RetryUntilDelivered`), partly
-/// in sleeps that any signal the process catches ends, and iceoryx2 catches SIGCONT too,
-/// which the launcher sends every child it stops before its SIGTERM (a child stopped by
-/// SIGSTOP would never see the SIGTERM): the send then fails (`InternalError`), the sample
-/// delivered to no receiver from the one it waited for on (a line that waits has one
-/// receiver in a run, the learner or a bridge, so to none). Without the
-/// resume a worker waiting for room at the end of a run failed in the moment between the
-/// two signals, and stopped uncleanly. A wait ended by SIGINT, SIGTERM or SIGHUP still
-/// fails at once, so that the caller stops.
+/// A sender whose receiver's buffer is full waits for room (`RetryUntilDelivered`, then
+/// [`wait_for_room`]), and after iceoryx2's first 10 000 looks it sleeps; any signal the
+/// process catches ends such a sleep, and iceoryx2 catches SIGCONT, which the launcher
+/// sends every child it stops before its SIGTERM (a child stopped by SIGSTOP would never
+/// see the SIGTERM). The send then fails (`InternalError`) without reaching the receiver
+/// it waited for or any after it (a line that waits has one receiver in a run: the
+/// learner, or a bridge). Without the resume a worker waiting for room at the end of a
+/// run failed in the moment between the two signals, and stopped uncleanly. A wait ended
+/// by SIGINT, SIGTERM or SIGHUP still fails at once, so that the caller stops.
 fn resumed<E: From<WireError>>(
     mut attempt: impl FnMut() -> Result<Result<usize, SendError>, E>,
 ) -> Result<usize, E> {
