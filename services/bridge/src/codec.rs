@@ -169,12 +169,13 @@ fn write_episode(out: &mut Vec<u8>, header: &EpisodeHeader, values: &[f64]) {
     put_u64(out, incarnation);
     put_u32(out, slot);
     put_u64(out, values.len() as u64);
-    // One resize and fixed-size writes, which the compiler turns into a copy: the values
-    // are most of the message, and this runs for every episode a rollout host sends.
-    let start = out.len();
-    out.resize(start + 8 * values.len(), 0);
-    for (bytes, value) in out[start..].chunks_exact_mut(8).zip(values) {
-        bytes.copy_from_slice(&value.to_bits().to_le_bytes());
+    // The values are most of the message, and this runs for every episode a rollout host
+    // sends: on a little-endian host their bytes are the network's, one copy.
+    #[cfg(target_endian = "little")]
+    out.extend_from_slice(bytemuck::cast_slice(values));
+    #[cfg(not(target_endian = "little"))]
+    for value in values {
+        out.extend_from_slice(&value.to_le_bytes());
     }
 }
 
@@ -182,14 +183,16 @@ fn write_episode(out: &mut Vec<u8>, header: &EpisodeHeader, values: &[f64]) {
 /// not checked here: the learner checks every episode it reads (`codec::read_episode`).
 pub fn decode_episode(bytes: &[u8]) -> Result<(EpisodeHeader, Vec<f64>), BridgeError> {
     let header = decode_episode_header(bytes)?;
-    let mut values = vec![0.0; episode_values(bytes)];
-    copy_episode_values(bytes, &mut values);
+    let values = episode_value_bytes(bytes)
+        .chunks_exact(8)
+        .map(|value| f64::from_le_bytes(value.try_into().expect("8 bytes")))
+        .collect();
     Ok((header, values))
 }
 
 /// The header of the episode in `bytes`, refused unless every byte is accounted for;
-/// its values stay where they are until [`copy_episode_values`] writes them where they
-/// go (the learner host's bridge: straight into a loaned shared-memory sample).
+/// its values stay where they are ([`episode_value_bytes`]) until the learner host's
+/// bridge writes them straight into a loaned shared-memory sample.
 pub fn decode_episode_header(bytes: &[u8]) -> Result<EpisodeHeader, BridgeError> {
     let mut reader = Reader::new(bytes, "episode");
     reader.expect_tag(EPISODE_TAG)?;
@@ -219,20 +222,10 @@ pub fn decode_episode_header(bytes: &[u8]) -> Result<EpisodeHeader, BridgeError>
     Ok(header)
 }
 
-/// How many values the episode in `bytes` has ([`decode_episode_header`] accepted it).
-pub fn episode_values(bytes: &[u8]) -> usize {
-    bytes.len().saturating_sub(EPISODE_HEADER_BYTES) / 8
-}
-
-/// Write the values of the episode in `bytes` ([`decode_episode_header`] accepted it)
-/// into `out`, which has room for [`episode_values`] of them.
-pub fn copy_episode_values(bytes: &[u8], out: &mut [f64]) {
-    let values = bytes.get(EPISODE_HEADER_BYTES..).unwrap_or_default();
-    for (value, bytes) in out.iter_mut().zip(values.chunks_exact(8)) {
-        let mut bits = [0; 8];
-        bits.copy_from_slice(bytes);
-        *value = f64::from_bits(u64::from_le_bytes(bits));
-    }
+/// The values of the episode in `bytes` ([`decode_episode_header`] accepted it), 8
+/// little-endian bytes each, where they lie in the message.
+pub fn episode_value_bytes(bytes: &[u8]) -> &[u8] {
+    bytes.get(EPISODE_HEADER_BYTES..).unwrap_or_default()
 }
 
 /// A snapshot's header and its sample's bytes (the encoding, then the allotment), as one

@@ -237,7 +237,8 @@ impl<T: Item, H: Header> Sender<T, H> {
         })
     }
 
-    /// Wake the receivers of samples sent with [`Self::send_slice_unannounced`].
+    /// Wake the receivers of samples sent with [`Self::send_slice_unannounced`] or
+    /// [`Sender::send_le_bytes_unannounced`].
     pub fn wake_receivers(&self) -> Result<(), WireError> {
         self.notify()
     }
@@ -278,6 +279,48 @@ impl<T: Item, H: Header> Sender<T, H> {
         self.publisher
             .update_connections()
             .map_err(|e| WireError::ipc("update connections", e))
+    }
+}
+
+impl<H: Header> Sender<f64, H> {
+    /// Send, unannounced ([`Sender::send_slice_unannounced`]), a sample of the values in
+    /// `bytes`, 8 little-endian bytes each (as the bridge's network format carries them),
+    /// written straight into the loaned sample: the generic send first sets every item to
+    /// its default, a memset of the whole episode that the bridge paid on each one.
+    /// `bytes` must make whole values (the caller has checked the message it came in).
+    pub fn send_le_bytes_unannounced(&self, header: H, bytes: &[u8]) -> Result<usize, WireError> {
+        assert_eq!(bytes.len() % 8, 0, "values of 8 bytes each");
+        let len = bytes.len() / 8;
+        resumed(|| {
+            let mut sample = self
+                .publisher
+                .loan_slice_uninit(len)
+                .map_err(|e| WireError::ipc("loan a sample", e))?;
+            *sample.user_header_mut() = header;
+            #[cfg(target_endian = "little")]
+            let sample = {
+                let values = sample.payload_mut();
+                // SAFETY: `values` has room for `len` f64s, 8 * len = bytes.len() bytes,
+                // and does not overlap `bytes` (it is a fresh loan). Every bit pattern is
+                // an f64, and on a little-endian target these bytes are the values'
+                // own representation, so after the copy every item is initialised.
+                unsafe {
+                    std::ptr::copy_nonoverlapping(
+                        bytes.as_ptr(),
+                        values.as_mut_ptr().cast::<u8>(),
+                        bytes.len(),
+                    );
+                    sample.assume_init()
+                }
+            };
+            #[cfg(not(target_endian = "little"))]
+            let sample = sample.write_from_fn(|i| {
+                let mut value = [0; 8];
+                value.copy_from_slice(&bytes[8 * i..8 * i + 8]);
+                f64::from_le_bytes(value)
+            });
+            Ok(sample.send())
+        })
     }
 }
 

@@ -204,6 +204,49 @@ fn a_sender_the_receiver_has_not_looked_at_yet_keeps_one_buffer_and_drops_the_re
     run::release_domain(run).expect("release");
 }
 
+/// The bridge hands on an episode's values as the network carries them, 8 little-endian
+/// bytes each, written straight into a loaned sample: every value arrives as it was,
+/// the odd bit patterns too, and the receiver is woken once for several such sends.
+#[test]
+fn values_sent_as_little_endian_bytes_arrive_as_they_were() {
+    let run = RunId::fresh();
+    let names = ServiceNames::new(run);
+    {
+        let launcher = run::node(run, "launcher").expect("node");
+        let services = RunServices::create(&launcher, &names, ONE_WORKER).expect("services");
+        let episodes = services.episodes.receiver().expect("receiver");
+        let bridge = run::node(run, "bridge").expect("node");
+        let channel = Channel::open(&bridge, names.episodes().expect("name")).expect("open");
+        let sender = channel.sender(6).expect("sender");
+        let header = header_of(run);
+
+        let values = [0.5, -0.0, f64::MIN_POSITIVE / 2.0, f64::NAN, 1e300, -7.25];
+        let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        for (index, len) in [(0, 6), (1, 2), (2, 0)] {
+            let reached = sender
+                .send_le_bytes_unannounced(header(index), &bytes[..8 * len])
+                .expect("send");
+            assert_eq!(reached, 1);
+        }
+        sender.wake_receivers().expect("wake");
+
+        episodes
+            .wait(Duration::ZERO, Duration::from_secs(1))
+            .expect("wait");
+        for (index, len) in [(0, 6), (1, 2), (2, 0)] {
+            let received = episodes
+                .receive()
+                .expect("receive")
+                .expect("a sample")
+                .expect("of this run");
+            assert_eq!(received.header().index, index);
+            let bits = |v: &[f64]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(received.items()), bits(&values[..len]));
+        }
+    }
+    run::release_domain(run).expect("release");
+}
+
 /// A run of one worker with one environment and short episodes.
 const ONE_WORKER: Limits = Limits {
     workers: 1,
