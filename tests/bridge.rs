@@ -687,21 +687,21 @@ fn a_bridge_stopped_for_five_seconds_resumes_and_loses_nothing() {
 }
 
 /// Start a long run of `preset` with one local worker and one joined host; once episodes
-/// cross, kill the process `victim` picks (given the learner host's run): the learner
-/// host stops with a reason that says `learner_says` (exit 1), and the joined host stops,
-/// cleans up, and fails (exit 1) saying `host_says`.
+/// cross, kill the process `victim` picks (given the learner host's run and the joined
+/// host's): the learner host stops with a reason that says `learner_says` (exit 1), and
+/// the joined host stops, cleans up, and fails (exit 1) saying `host_says`.
 fn a_death_stops_the_run(
     name: &str,
     preset: &str,
     extra: &[&str],
-    victim: impl FnOnce(RunId) -> libc::pid_t,
+    victim: impl FnOnce(RunId, RunId) -> libc::pid_t,
     learner_says: &str,
     host_says: &str,
 ) {
     let args = [&["--workers", "1", "--episodes", "100000"][..], extra].concat();
     let listening = ListeningHost::start_with(name, preset, &args);
     let (host, host_run) = listening.join_and_cross("host");
-    kill(victim(listening.run));
+    kill(victim(listening.run, host_run));
     // The host first: the learner host's guard kills every process that names its run,
     // a joined host's bridge among them, and a host whose learner-host bridge died waits
     // for it before it stops.
@@ -779,7 +779,7 @@ fn a_dead_bridge_stops_an_on_policy_run_with_its_reason() {
         "bridge-bridge-killed-on-policy",
         ON_POLICY_POLE,
         &[],
-        |run| bridge_pid(run, "learner").expect("the learner host's bridge"),
+        |run, _| bridge_pid(run, "learner").expect("the learner host's bridge"),
         "in an on-policy run with joined hosts",
         "the learner host is gone",
     );
@@ -793,9 +793,23 @@ fn a_death_in_a_deterministic_run_with_joined_hosts_fails_the_joined_host_too() 
         "bridge-deterministic-death",
         LONG_CAR,
         &["--deterministic"],
-        |run| service_pid(run, "worker", 0).expect("the local worker"),
+        |run, _| service_pid(run, "worker", 0).expect("the local worker"),
         "in a deterministic run with joined hosts",
         "the run failed on the learner host (the worker 0 died",
+    );
+}
+
+#[test]
+fn a_joined_worker_dying_in_a_deterministic_run_stops_the_run() {
+    // The schedule binds episodes to the dead worker that no new one may write: the
+    // learner host must stop and say why, not wait for them.
+    a_death_stops_the_run(
+        "bridge-deterministic-joined-death",
+        LONG_CAR,
+        &["--deterministic"],
+        |_, host| service_pid(host, "worker", 1).expect("the joined worker"),
+        "cannot go on",
+        "a --deterministic run's schedule cannot take a new worker",
     );
 }
 

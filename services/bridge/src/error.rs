@@ -16,6 +16,12 @@ pub enum BridgeError {
     Refused(String),
     #[error("no learner host answered at {0} (is `gprl run … --listen` running there?)")]
     NoAnswer(String),
+    #[error(
+        "host {host} left before the run's end with workers {workers:?}: a --deterministic \
+         run's schedule binds episodes to them that no other worker may make, so the run \
+         cannot go on"
+    )]
+    ScheduleBroken { host: u32, workers: Vec<u32> },
     #[error(transparent)]
     Wire(#[from] WireError),
     #[error("{action}: {source}")]

@@ -275,14 +275,8 @@ impl LearnerBridge {
             let mut unannounced = 0;
             while let Some(next) = pending.front() {
                 let bytes = &next.message.bytes()[next.at.clone()];
-                let reached = episodes_to_learner.send_slice_unannounced(
-                    codec::episode_values(bytes),
-                    next.header,
-                    |values| {
-                        codec::copy_episode_values(bytes, values);
-                        Ok::<_, BridgeError>(())
-                    },
-                )?;
+                let reached = episodes_to_learner
+                    .send_le_bytes_unannounced(next.header, codec::episode_value_bytes(bytes))?;
                 // No receiver yet (the learner is starting or being replaced): try again
                 // later, as a worker does; the episode is never sent into the void.
                 if reached == 0 {
@@ -364,7 +358,12 @@ impl LearnerBridge {
                                 host.status.workers
                             );
                         }
-                        self.depart(host_id, &mut ledger, &reports_to_launcher)?;
+                        self.depart(
+                            host_id,
+                            closing_since.is_some(),
+                            &mut ledger,
+                            &reports_to_launcher,
+                        )?;
                     }
                 }
                 changed = true;
@@ -383,7 +382,12 @@ impl LearnerBridge {
                         "bridge: host {host_id} did not come back within {} s; its workers are free",
                         HOST_RETURN.as_secs()
                     );
-                    self.depart(host_id, &mut ledger, &reports_to_launcher)?;
+                    self.depart(
+                        host_id,
+                        closing_since.is_some(),
+                        &mut ledger,
+                        &reports_to_launcher,
+                    )?;
                     changed = true;
                 }
             }
@@ -488,18 +492,34 @@ impl LearnerBridge {
     }
 
     /// Host `host_id` is gone: free its slots (on disk at once) and tell the launcher of
-    /// the workers that did not stop in order.
+    /// the workers that did not stop in order. In a deterministic run a host that goes
+    /// before the run's end (`run_ending`: this bridge was told to stop), in order or
+    /// not, ends the run: the schedule binds episodes to its workers that nobody else may
+    /// make, so this bridge fails and its launcher stops the run with the reason.
     fn depart(
         &self,
         host_id: u32,
+        run_ending: bool,
         ledger: &mut Ledger,
         reports: &Sender<WorkerReport, ReportHeader>,
     ) -> Result<(), BridgeError> {
+        let workers = ledger
+            .hosts
+            .get(&host_id)
+            .map(|host| host.status.workers.clone())
+            .unwrap_or_default();
         let header = ReportHeader { run_id: self.run.0 };
         for gone in ledger.depart(host_id) {
             reports.send_copy(header, &[WorkerReport::from(&gone)])?;
         }
-        ledger.save(&self.out, true)
+        ledger.save(&self.out, true)?;
+        if self.deterministic && !run_ending && !workers.is_empty() {
+            return Err(BridgeError::ScheduleBroken {
+                host: host_id,
+                workers,
+            });
+        }
+        Ok(())
     }
 }
 
