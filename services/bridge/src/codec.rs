@@ -179,9 +179,11 @@ fn write_episode(out: &mut Vec<u8>, header: &EpisodeHeader, values: &[f64]) {
     }
 }
 
-/// The episode in `bytes`, refused unless every byte is accounted for. The values are
-/// not checked here: the learner checks every episode it reads (`codec::read_episode`).
-pub fn decode_episode(bytes: &[u8]) -> Result<(EpisodeHeader, Vec<f64>), BridgeError> {
+/// The episode in `bytes`, refused unless every byte is accounted for: the inverse of
+/// [`write_episode`], for the tests. The bridge itself reads only the header
+/// ([`decode_episode_header`]) and hands the values on as bytes ([`episode_value_bytes`]).
+#[cfg(test)]
+fn decode_episode(bytes: &[u8]) -> Result<(EpisodeHeader, Vec<f64>), BridgeError> {
     let header = decode_episode_header(bytes)?;
     let values = episode_value_bytes(bytes)
         .chunks_exact(8)
