@@ -256,7 +256,7 @@ struct Figures {
 }
 
 fn measure_bare(bytes: usize, episodes: usize, samples: usize) -> Result<Figures> {
-    let endpoint: Endpoint = format!("tcp/127.0.0.1:{}", free_port()?).parse()?;
+    let endpoint = Endpoint::free_on_loopback()?;
     let pair = BarePair::open(&endpoint)?;
     let (throughput, cpu) = cpu_over(&[("both its sessions", vec![std::process::id()])], || {
         Ok(pair.throughput(bytes, episodes)?)
@@ -301,7 +301,7 @@ impl Hosts {
         let config_path = dir.join("config.toml");
         std::fs::write(&config_path, config.to_toml()?)
             .with_context(|| format!("write {}", config_path.display()))?;
-        let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+        let endpoint = Endpoint::free_on_loopback()?;
 
         let learner_run = RunId::fresh();
         let learner_node = wire_run::node(learner_run, "bench")?;
@@ -310,7 +310,7 @@ impl Hosts {
                 .context("create the learner host's services")?;
         let mut learner_bridge = Children::new(learner_run, BRIDGE_GRACE);
         let remote = RemoteHosts {
-            listen: endpoint.clone(),
+            listen: endpoint.to_string(),
             local_workers: 0,
             auth: None,
         };
@@ -321,7 +321,6 @@ impl Hosts {
             &remote.bridge_args(config, dir),
         )?;
 
-        let endpoint: Endpoint = endpoint.parse()?;
         let patience = Duration::from_secs(30);
         // A snapshot, as a learner publishes one before the first episodes arrive (the
         // rollout host's bridge asks for it until it has one).
@@ -526,7 +525,7 @@ struct FarEnd {
 
 impl FarEnd {
     fn start(run: RunId, config: &Path) -> Result<Self> {
-        let endpoint: Endpoint = format!("tcp/127.0.0.1:{}", free_port()?).parse()?;
+        let endpoint = Endpoint::free_on_loopback()?;
         let pair = AcrossProcesses::listen(&endpoint, run)?;
         let mut process = Children::new(run, BRIDGE_GRACE);
         process.spawn(
@@ -623,12 +622,6 @@ fn service_args(run: RunId, config: &Path) -> ServiceArgs {
         config: config.to_owned(),
         spin_us: 20,
     }
-}
-
-/// A port nobody listens on now.
-fn free_port() -> Result<u16> {
-    let listener = std::net::TcpListener::bind("127.0.0.1:0").context("find a free port")?;
-    Ok(listener.local_addr()?.port())
 }
 
 /// The load averages (`/proc/loadavg`), for the record.

@@ -1,7 +1,9 @@
 //! zenoh on its own, for `gprl bench bridge`: two sessions on loopback — a router that
-//! listens and a client that connects, with the bridge's settings ([`crate::network`]) —
-//! moving messages of the bridge's sizes, so that the bridge's figures stand beside what
-//! zenoh alone does with the same bytes in the same run.
+//! listens and a client that connects, with the bridge's settings ([`crate::network`])
+//! but zenoh's default, queued transport ([`Transport::Universal`], the faster of the two
+//! for one message per episode) — moving messages of the bridge's sizes, each one zenoh
+//! message, so that the bridge's figures stand beside what zenoh alone does with the same
+//! bytes in the same run.
 //!
 //! Two pairs: [`BarePair`] has both sessions in one process; [`AcrossProcesses`] has the
 //! router in this process and the client in another ([`serve_orders`], the far end),
@@ -13,7 +15,8 @@ use std::time::{Duration, Instant};
 use gprl_wire::RunId;
 use zenoh::{Session, Wait};
 
-use crate::network::{self, Endpoint, Side, CONTROL_QUEUE, EPISODE_QUEUE};
+use crate::network::{self, put_whole as put, Endpoint, Side, Subscription, Transport};
+use crate::network::{CONTROL_QUEUE, EPISODE_QUEUE};
 use crate::BridgeError;
 
 /// How long a measurement waits for one message before it calls zenoh stuck.
@@ -28,8 +31,8 @@ pub struct BarePair {
 impl BarePair {
     /// Open the pair: the router listens on `endpoint` (loopback), the client connects.
     pub fn open(endpoint: &Endpoint) -> Result<Self, BridgeError> {
-        let router = network::open(&Side::Listen(endpoint.clone()), None)?;
-        let client = network::open(&Side::Connect(endpoint.clone()), None)?;
+        let router = network::open(&Side::Listen(endpoint.clone()), None, Transport::Universal)?;
+        let client = network::open(&Side::Connect(endpoint.clone()), None, Transport::Universal)?;
         Ok(Self { router, client })
     }
 
@@ -39,12 +42,12 @@ impl BarePair {
         let key = "gprl-bench/bare/throughput";
         let inbox = network::subscriber(&self.router, key.into(), EPISODE_QUEUE)?;
         let outbox = network::publisher(&self.client, key.into())?;
-        warm_up(|| network::put(&outbox, message(0, bytes)), &inbox)?;
+        warm_up(|| put(&outbox, message(0, bytes)), &inbox)?;
         let start = Instant::now();
         std::thread::scope(|scope| {
             let sender = scope.spawn(|| -> Result<(), BridgeError> {
                 for i in 0..count {
-                    network::put(&outbox, message(i as u64, bytes))?;
+                    put(&outbox, message(i as u64, bytes))?;
                 }
                 Ok(())
             });
@@ -64,11 +67,11 @@ impl BarePair {
         let key = "gprl-bench/bare/one-way";
         let inbox = network::subscriber(&self.router, key.into(), EPISODE_QUEUE)?;
         let outbox = network::publisher(&self.client, key.into())?;
-        warm_up(|| network::put(&outbox, message(0, bytes)), &inbox)?;
+        warm_up(|| put(&outbox, message(0, bytes)), &inbox)?;
         (0..count)
             .map(|i| {
                 let start = Instant::now();
-                network::put(&outbox, message(i as u64, bytes))?;
+                put(&outbox, message(i as u64, bytes))?;
                 receive(&inbox)?;
                 Ok(start.elapsed())
             })
@@ -90,18 +93,18 @@ impl BarePair {
                     let sample = receive(&pings)?;
                     let payload = sample.payload().to_bytes().into_owned();
                     let last = payload.first() == Some(&LAST);
-                    network::put(&echoes, payload)?;
+                    put(&echoes, payload)?;
                     if last {
                         return Ok(());
                     }
                 }
             });
             let measured = (|| {
-                warm_up(|| network::put(&outbox, message(0, bytes)), &pongs)?;
+                warm_up(|| put(&outbox, message(0, bytes)), &pongs)?;
                 (0..count)
                     .map(|i| {
                         let start = Instant::now();
-                        network::put(&outbox, message(i as u64, bytes))?;
+                        put(&outbox, message(i as u64, bytes))?;
                         receive(&pongs)?;
                         Ok(start.elapsed())
                     })
@@ -110,7 +113,7 @@ impl BarePair {
             // Whatever happened, release the echo thread.
             let mut last = message(0, bytes.max(1));
             last[0] = LAST;
-            network::put(&outbox, last)?;
+            put(&outbox, last)?;
             echo.join()
                 .map_err(|_| BridgeError::network("echo", "the echo thread panicked"))??;
             measured
@@ -122,7 +125,7 @@ impl BarePair {
 /// this end orders bursts of messages and receives them.
 pub struct AcrossProcesses {
     _router: Session,
-    inbox: network::Inbox,
+    inbox: Subscription,
     orders: zenoh::pubsub::Publisher<'static>,
 }
 
@@ -145,7 +148,7 @@ impl AcrossProcesses {
     /// Listen on `endpoint` (loopback) for a far end that serves bench `run`'s orders
     /// (start it with the same two, after this).
     pub fn listen(endpoint: &Endpoint, run: RunId) -> Result<Self, BridgeError> {
-        let router = network::open(&Side::Listen(endpoint.clone()), None)?;
+        let router = network::open(&Side::Listen(endpoint.clone()), None, Transport::Universal)?;
         let inbox = network::subscriber(&router, burst_key(run), EPISODE_QUEUE)?;
         let orders = network::publisher(&router, orders_key(run))?;
         Ok(Self {
@@ -160,12 +163,9 @@ impl AcrossProcesses {
     /// trip, one small message, is in it, as the bridge's figure holds the hand-off to
     /// the bench's worker thread).
     pub fn throughput(&self, bytes: usize, count: usize) -> Result<Duration, BridgeError> {
-        warm_up(
-            || network::put(&self.orders, order(1, bytes as u64)),
-            &self.inbox,
-        )?;
+        warm_up(|| put(&self.orders, order(1, bytes as u64)), &self.inbox)?;
         let start = Instant::now();
-        network::put(&self.orders, order(count as u64, bytes as u64))?;
+        put(&self.orders, order(count as u64, bytes as u64))?;
         for _ in 0..count {
             receive(&self.inbox)?;
         }
@@ -174,7 +174,7 @@ impl AcrossProcesses {
 
     /// Tell the far end to exit (it also does once this router is gone).
     pub fn close(&self) -> Result<(), BridgeError> {
-        network::put(&self.orders, order(0, 0))
+        put(&self.orders, order(0, 0))
     }
 }
 
@@ -182,7 +182,7 @@ impl AcrossProcesses {
 /// a client, then publish the bursts bench `run` orders with the bridge's settings, until
 /// the order of 0 messages or until the router is gone.
 pub fn serve_orders(endpoint: &Endpoint, run: RunId) -> Result<(), BridgeError> {
-    let client = network::open(&Side::Connect(endpoint.clone()), None)?;
+    let client = network::open(&Side::Connect(endpoint.clone()), None, Transport::Universal)?;
     let orders = network::subscriber(&client, orders_key(run), CONTROL_QUEUE)?;
     let outbox = network::publisher(&client, burst_key(run))?;
     let router_gone = || client.info().routers_zid().wait().next().is_none();
@@ -209,7 +209,7 @@ pub fn serve_orders(endpoint: &Endpoint, run: RunId) -> Result<(), BridgeError> 
             return Ok(());
         }
         for i in 0..count {
-            network::put(&outbox, message(i, size as usize))?;
+            put(&outbox, message(i, size as usize))?;
         }
     }
 }
@@ -230,7 +230,7 @@ fn message(number: u64, bytes: usize) -> Vec<u8> {
 /// exists), then take what else arrived.
 fn warm_up(
     send_one: impl Fn() -> Result<(), BridgeError>,
-    inbox: &network::Inbox,
+    inbox: &Subscription,
 ) -> Result<(), BridgeError> {
     let deadline = Instant::now() + PATIENCE;
     loop {
@@ -247,11 +247,11 @@ fn warm_up(
         }
     }
     std::thread::sleep(Duration::from_millis(100));
-    network::take(inbox, usize::MAX)?;
+    network::take_samples(inbox, usize::MAX)?;
     Ok(())
 }
 
-fn receive(inbox: &network::Inbox) -> Result<zenoh::sample::Sample, BridgeError> {
+fn receive(inbox: &Subscription) -> Result<zenoh::sample::Sample, BridgeError> {
     inbox
         .recv_timeout(PATIENCE)
         .map_err(|e| BridgeError::network("receive", e))?

@@ -28,13 +28,11 @@ const EPISODE_HEADER_BYTES: usize = 109;
 /// Bytes in front of a batch's first episode: tag, format number, episode count.
 const BATCH_HEADER_BYTES: usize = 12;
 
-/// The size up to which a batch takes more episodes: under the transport batch zenoh
-/// uses on this TCP link, so that a batch travels in one piece and is read where it lies
-/// on arrival. That batch is 48 KiB, not the 64 KiB of zenoh's `batch_size`: batches of
-/// 60 KiB (9 episodes of 200 steps) arrived in two pieces of 49 136 and 9 637 bytes, so
-/// the learner host's bridge copied every one (half its memory copying). An episode
-/// larger than this goes in a batch of its own.
-pub const BATCH_BYTES: usize = 47 * 1024;
+/// The size up to which a batch takes more episodes: one zenoh message, so that a batch
+/// travels whole and is read where it lies on arrival (4 episodes of 200 steps). An
+/// episode larger than this goes in a batch of its own, which crosses in pieces
+/// ([`crate::pieces`]) and is copied once as it is joined.
+pub const BATCH_BYTES: usize = crate::pieces::MESSAGE_BYTES;
 
 /// The bytes an episode of `values` values takes on the network: its encoding and its
 /// length in the batch (the batch's own 12 bytes are shared by its episodes).

@@ -2,19 +2,18 @@
 //! in its run, then watch for the run's end (the learner host's stop order, or the
 //! learner host going away).
 
-use std::cell::Cell;
+use std::cell::{Cell, RefCell};
 use std::time::{Duration, Instant};
 
 use gprl_wire::RunId;
-use zenoh::handlers::{FifoChannel, FifoChannelHandler};
-use zenoh::pubsub::Subscriber;
-use zenoh::query::ConsolidationMode;
-use zenoh::sample::{Sample, SampleKind};
-use zenoh::{Session, Wait};
+use zenoh::sample::SampleKind;
+use zenoh::Session;
 
 use crate::codec::{self, Control, JoinReply, JoinRequest, Welcome};
 use crate::keys::{self, Keys};
-use crate::network::{self, Credentials, Endpoint, Side, CONTROL_QUEUE};
+use crate::network::{
+    self, Credentials, Endpoint, Inbox, Side, Subscription, Transport, CONTROL_QUEUE,
+};
 use crate::BridgeError;
 
 /// How long the learner host's bridge may be away before a joined host takes the learner
@@ -50,7 +49,11 @@ impl Membership {
     ) -> Result<Self, BridgeError> {
         let deadline = Instant::now() + patience;
         loop {
-            match network::open(&Side::Connect(endpoint.clone()), credentials) {
+            match network::open(
+                &Side::Connect(endpoint.clone()),
+                credentials,
+                Transport::LowLatency,
+            ) {
                 Ok(session) => return Ok(Self { session }),
                 Err(_) if Instant::now() < deadline => {
                     std::thread::sleep(Duration::from_millis(200))
@@ -73,20 +76,15 @@ impl Membership {
         };
         let deadline = Instant::now() + patience;
         while Instant::now() < deadline {
-            let replies = self
-                .session
-                .get(keys::JOIN)
-                .payload(codec::to_json(&request))
-                .consolidation(ConsolidationMode::None)
-                .with(FifoChannel::new(CONTROL_QUEUE))
-                .timeout(Duration::from_secs(2))
-                .wait()
-                .map_err(|e| BridgeError::network("ask to join", e))?;
-            if let Ok(reply) = replies.recv() {
-                let sample = reply
-                    .into_result()
-                    .map_err(|e| BridgeError::network("ask to join", format!("{e:?}")))?;
-                return match codec::from_json("join reply", &sample.payload().to_bytes())? {
+            let answers = network::ask(
+                &self.session,
+                keys::JOIN,
+                Some(codec::to_json(&request)),
+                Duration::from_secs(2),
+            )?;
+            if let Some(answer) = answers.into_iter().next() {
+                let answer = answer.map_err(|e| BridgeError::network("ask to join", e))?;
+                return match codec::from_json("join reply", &answer)? {
                     JoinReply::Welcome(welcome) => Ok(welcome),
                     JoinReply::Refused(reason) => Err(BridgeError::Refused(reason)),
                 };
@@ -99,10 +97,10 @@ impl Membership {
     /// Start watching run `run` for its end.
     pub fn watch(&self, run: RunId) -> Result<RunWatch, BridgeError> {
         let keys = Keys::new(run);
-        let control = network::subscriber(&self.session, keys.control(), CONTROL_QUEUE)?;
+        let control = Inbox::declare(&self.session, keys.control(), CONTROL_QUEUE)?;
         let learner = network::liveliness(&self.session, keys.learner_alive())?;
         Ok(RunWatch {
-            control,
+            control: RefCell::new(control),
             learner,
             away_since: Cell::new(None),
         })
@@ -111,8 +109,8 @@ impl Membership {
 
 /// The run's end, as a joined host's launcher sees it.
 pub struct RunWatch {
-    control: Subscriber<FifoChannelHandler<Sample>>,
-    learner: Subscriber<FifoChannelHandler<Sample>>,
+    control: RefCell<Inbox>,
+    learner: Subscription,
     /// Since when the learner host's bridge has been away (its liveliness token went and
     /// has not come back).
     away_since: Cell<Option<Instant>>,
@@ -121,8 +119,8 @@ pub struct RunWatch {
 impl RunWatch {
     /// Whether the run ended (looks, does not wait).
     pub fn ended(&self) -> Result<Option<RunEnd>, BridgeError> {
-        for sample in network::take(&self.control, CONTROL_QUEUE)? {
-            match codec::from_json("control", &sample.payload().to_bytes()) {
+        for message in self.control.borrow_mut().take(CONTROL_QUEUE)? {
+            match codec::from_json("control", message.bytes()) {
                 Ok(Control::Stop) => return Ok(Some(RunEnd::Stopped)),
                 Ok(Control::Failed(reason)) => return Ok(Some(RunEnd::Failed(reason))),
                 Err(err) => eprintln!("an unreadable control message: {err}"),
@@ -142,7 +140,7 @@ impl RunWatch {
     /// Since when the learner host's bridge has been away, after what its liveliness
     /// token did since the last look.
     fn learner_away(&self) -> Result<Option<Instant>, BridgeError> {
-        for sample in network::take(&self.learner, CONTROL_QUEUE)? {
+        for sample in network::take_samples(&self.learner, CONTROL_QUEUE)? {
             match sample.kind() {
                 SampleKind::Delete => {
                     if self.away_since.get().is_none() {

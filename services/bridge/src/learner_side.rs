@@ -20,13 +20,15 @@ use std::time::{Duration, Instant};
 use gprl_wire::messages::{EpisodeHeader, ReportHeader, WorkerReport};
 use gprl_wire::{run as wire_run, Channel, RunId, RunNode, Sender, ServiceNames};
 use zenoh::handlers::FifoChannel;
-use zenoh::sample::{Sample, SampleKind};
+use zenoh::sample::SampleKind;
 use zenoh::Wait;
 
 use crate::codec::{self, Control, HostReport, JoinReply, JoinRequest, Welcome};
 use crate::keys::{self, Keys};
 use crate::ledger::{Host, Ledger};
-use crate::network::{self, Credentials, Endpoint, Side, CONTROL_QUEUE, EPISODE_QUEUE};
+use crate::network::{
+    self, Credentials, Endpoint, Inbox, Message, Side, Transport, CONTROL_QUEUE, EPISODE_QUEUE,
+};
 use crate::receipts::Receipts;
 use crate::status::{BridgeStatus, HostStatus, RunFailure};
 use crate::BridgeError;
@@ -79,30 +81,6 @@ struct Waiting {
     at: Range<usize>,
 }
 
-/// A message from the network, read where it lies when zenoh holds it in one piece (a
-/// batch is smaller than zenoh's transport batch, so it does), else copied once.
-enum Message {
-    InPlace(Box<Sample>),
-    Copied(Vec<u8>),
-}
-
-impl Message {
-    fn of(sample: Sample) -> Self {
-        if sample.payload().slices().count() == 1 {
-            Self::InPlace(Box::new(sample))
-        } else {
-            Self::Copied(sample.payload().to_bytes().into_owned())
-        }
-    }
-
-    fn bytes(&self) -> &[u8] {
-        match self {
-            Self::InPlace(sample) => sample.payload().slices().next().unwrap_or_default(),
-            Self::Copied(bytes) => bytes,
-        }
-    }
-}
-
 impl LearnerBridge {
     /// Run until SIGTERM or SIGINT, then close in order; returns the final counts.
     pub fn run(self, node: &RunNode) -> Result<BridgeStatus, BridgeError> {
@@ -117,6 +95,7 @@ impl LearnerBridge {
         let session = network::open(
             &Side::Listen(self.listen.clone()),
             self.credentials.as_ref(),
+            Transport::LowLatency,
         )?;
         let keys = Keys::new(self.run);
         let joins = session
@@ -129,8 +108,8 @@ impl LearnerBridge {
             .with(FifoChannel::new(CONTROL_QUEUE))
             .wait()
             .map_err(|e| BridgeError::network("declare the snapshot queryable", e))?;
-        let episodes_in = network::subscriber(&session, keys.all_episodes(), EPISODE_QUEUE)?;
-        let reports_in = network::subscriber(&session, keys.all_reports(), CONTROL_QUEUE)?;
+        let mut episodes_in = Inbox::declare(&session, keys.all_episodes(), EPISODE_QUEUE)?;
+        let mut reports_in = Inbox::declare(&session, keys.all_reports(), CONTROL_QUEUE)?;
         let hosts_alive = network::liveliness(&session, keys.all_hosts_alive())?;
         let snapshots_out = network::publisher(&session, keys.snapshots())?;
         let control_out = network::publisher(&session, keys.control())?;
@@ -180,7 +159,7 @@ impl LearnerBridge {
                     );
                     changed = true;
                 }
-                if let Err(err) = query.reply(keys::JOIN, codec::to_json(&reply)).wait() {
+                if let Err(err) = network::reply(&query, keys::JOIN, codec::to_json(&reply)) {
                     eprintln!("bridge: could not answer a join request: {err}");
                 }
             }
@@ -200,8 +179,11 @@ impl LearnerBridge {
             while let Ok(Some(query)) = latest_queries.try_recv() {
                 busy = true;
                 let answered = match &latest_snapshot {
-                    Some(bytes) => query.reply(keys.latest_snapshot(), bytes.clone()).wait(),
-                    None => query.reply_err("no snapshot yet").wait(),
+                    Some(bytes) => network::reply(&query, &keys.latest_snapshot(), bytes.clone()),
+                    None => query
+                        .reply_err("no snapshot yet")
+                        .wait()
+                        .map_err(|e| BridgeError::network("answer a query", e)),
                 };
                 if let Err(err) = answered {
                     eprintln!("bridge: could not answer a snapshot query: {err}");
@@ -212,19 +194,19 @@ impl LearnerBridge {
             // (a batch of episodes) is taken from zenoh while fewer than EPISODE_QUEUE
             // episodes wait here.
             while pending.len() < EPISODE_QUEUE {
-                let sample = match woken_by.take() {
-                    Some(sample) => sample,
-                    None => match network::take(&episodes_in, 1)?.pop() {
-                        Some(sample) => sample,
+                let message = match woken_by.take() {
+                    Some(message) => message,
+                    None => match episodes_in.take(1)?.pop() {
+                        Some(message) => message,
                         None => break,
                     },
                 };
                 busy = true;
                 changed = true;
-                let Some(host_id) = keys::host_of(sample.key_expr().as_str()) else {
+                let Some(host_id) = keys::host_of(message.key()) else {
                     eprintln!(
                         "bridge: episodes on an unknown key {}: dropped",
-                        sample.key_expr()
+                        message.key()
                     );
                     continue;
                 };
@@ -232,7 +214,7 @@ impl LearnerBridge {
                     .hosts
                     .entry(host_id)
                     .or_insert_with(|| unknown(host_id));
-                let message = Rc::new(Message::of(sample));
+                let message = Rc::new(message);
                 let episodes = match codec::split_batch(message.bytes()) {
                     Ok(episodes) => episodes,
                     Err(refused) => {
@@ -299,16 +281,15 @@ impl LearnerBridge {
             }
 
             // Host reports: their workers' counts go to the launcher as worker reports.
-            for sample in network::take(&reports_in, CONTROL_QUEUE)? {
+            for message in reports_in.take(CONTROL_QUEUE)? {
                 busy = true;
-                let report: HostReport =
-                    match codec::from_json("host report", &sample.payload().to_bytes()) {
-                        Ok(report) => report,
-                        Err(err) => {
-                            eprintln!("bridge: {err}");
-                            continue;
-                        }
-                    };
+                let report: HostReport = match codec::from_json("host report", message.bytes()) {
+                    Ok(report) => report,
+                    Err(err) => {
+                        eprintln!("bridge: {err}");
+                        continue;
+                    }
+                };
                 let Some(host) = ledger.hosts.get_mut(&report.host) else {
                     eprintln!(
                         "bridge: a report of host {}, which never joined",
@@ -434,7 +415,7 @@ impl LearnerBridge {
             if !busy {
                 // Idle: wait for the next episode (the latency of every episode), or for
                 // IDLE (then the other inputs are looked at again).
-                woken_by = network::wait(&episodes_in, self.spin, IDLE)?;
+                woken_by = episodes_in.wait(self.spin, IDLE)?;
             }
         }
     }

@@ -7,8 +7,10 @@
 //! - [`status`]: the per-host counts a learner-host bridge writes for the launcher;
 //! - [`ledger`] and [`receipts`]: what a learner-host bridge must not forget when it dies
 //!   (the slots it gave out, every host's counts), read back by its replacement;
-//! - with the `zenoh` feature: `network` (the session: only the given address, blocking
-//!   congestion control, queues of stated capacity, user/password authentication),
+//! - [`pieces`]: messages larger than one zenoh message may be, cut and joined;
+//! - with the `zenoh` feature: `network` (the session: only the given address, zenoh's
+//!   low-latency transport, senders that wait and never drop, queues of stated capacity,
+//!   user/password authentication),
 //!   `learner_side` and `rollout_side` (the two bridges' loops), `joining` (what a
 //!   joining host's launcher asks and watches) and `bare` (zenoh alone, the yardstick of
 //!   `gprl bench bridge`).
@@ -20,6 +22,7 @@ pub mod codec;
 mod error;
 pub mod keys;
 pub mod ledger;
+pub mod pieces;
 pub mod receipts;
 pub mod status;
 

@@ -4,23 +4,30 @@
 //! - the learner host listens only on the endpoint the user gives (no multicast or gossip
 //!   scouting, so nobody is found or announced beyond it); a rollout host connects only to
 //!   the learner host's endpoint;
-//! - every publication uses `CongestionControl::Block` and `Reliability::Reliable`: a full
-//!   queue makes the sender wait, it never drops. zenoh closes a link whose queue stays
-//!   full for `wait_before_close`; it is raised from 5 s to [`BLOCK_BEFORE_CLOSE`], so a
-//!   peer stopped for a few seconds (SIGSTOP) is waited for, not cut off;
+//! - the sessions use zenoh's low-latency transport ([`Transport::LowLatency`]): a
+//!   publication is written to the TCP socket by the thread that publishes, so a sender
+//!   waits while the socket is full and nothing is ever dropped; messages larger than the
+//!   transport carries go in pieces ([`crate::pieces`]), which [`put`] cuts and an
+//!   [`Inbox`] joins;
+//! - every publication is declared with `CongestionControl::Block` and
+//!   `Reliability::Reliable`, which is what zenoh's queued transport needs not to drop
+//!   (the bench's bare pair uses that one); there zenoh closes a link whose queue stays
+//!   full for `wait_before_close`, raised from 5 s to [`BLOCK_BEFORE_CLOSE`];
 //! - every subscriber has a FIFO handler of stated capacity (the constants below), which
 //!   makes the network wait when full — zenoh's ring handler would drop;
 //! - with credentials, zenoh's user/password authentication: a peer that lacks them is
 //!   refused when it opens its session, before it can publish or subscribe.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
-use zenoh::handlers::FifoChannelHandler;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Reliability};
+use zenoh::query::{ConsolidationMode, Query};
 use zenoh::sample::Sample;
 use zenoh::{Config, Session, Wait};
 
+use crate::pieces::{self, Joiner};
 use crate::BridgeError;
 
 /// Messages of episodes a learner host's bridge holds from the network before it makes
@@ -70,10 +77,35 @@ impl std::str::FromStr for Endpoint {
     }
 }
 
+impl Endpoint {
+    /// A loopback endpoint on a port nobody listens on now (for benches and tests).
+    pub fn free_on_loopback() -> Result<Self, BridgeError> {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|listener| listener.local_addr())
+            .map_err(|e| BridgeError::network("find a free port", e))?
+            .port();
+        Ok(Self(format!("tcp/127.0.0.1:{port}")))
+    }
+}
+
 impl std::fmt::Display for Endpoint {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(&self.0)
     }
+}
+
+/// Which of zenoh's transports a session asks for (both ends must, or they use the
+/// universal one).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Transport {
+    /// The bridge's: each publication is written to the socket by the publishing thread.
+    /// The rollout host's bridge spent half its CPU handing batches to zenoh's I/O
+    /// thread and waking it (`docs/bridge.md`, "Numbers"). No fragmenting, no priorities.
+    LowLatency,
+    /// zenoh's default: publications are batched into a queue that an I/O thread writes,
+    /// large ones fragmented by zenoh. The bench's bare pair, a user of zenoh, uses it:
+    /// with one message per episode it is the faster of the two.
+    Universal,
 }
 
 /// A user and password both hosts know (zenoh's `usrpwd` authentication).
@@ -94,8 +126,12 @@ pub enum Side {
     Connect(Endpoint),
 }
 
-/// Open a session on `side`, authenticated with `credentials` when given.
-pub fn open(side: &Side, credentials: Option<&Credentials>) -> Result<Session, BridgeError> {
+/// Open a session on `side` with `transport`, authenticated with `credentials` when given.
+pub fn open(
+    side: &Side,
+    credentials: Option<&Credentials>,
+    transport: Transport,
+) -> Result<Session, BridgeError> {
     let mut config = Config::default();
     let mut set = |key: &str, value: String| {
         config
@@ -129,6 +165,11 @@ pub fn open(side: &Side, credentials: Option<&Credentials>) -> Result<Session, B
     )?;
     set("transport/link/tx/lease", LEASE.as_millis().to_string())?;
     set("transport/link/rx/buffer_size", RX_BUFFERS.to_string())?;
+    if transport == Transport::LowLatency {
+        // zenoh refuses the low-latency transport with priorities on.
+        set("transport/unicast/lowlatency", "true".into())?;
+        set("transport/unicast/qos/enabled", "false".into())?;
+    }
     if let Some(credentials) = credentials {
         set(
             "transport/auth/usrpwd/user",
@@ -160,43 +201,39 @@ pub fn publisher(session: &Session, key: String) -> Result<Publisher<'static>, B
         .map_err(|e| BridgeError::network("declare a publisher", e))
 }
 
-/// A subscriber with a FIFO queue of stated capacity.
-pub type Inbox = Subscriber<FifoChannelHandler<Sample>>;
+/// A subscriber with a FIFO queue of stated capacity, its samples as zenoh gives them.
+pub type Subscription = Subscriber<FifoChannelHandler<Sample>>;
 
 /// A subscriber whose queue holds `capacity` samples and makes the network wait beyond.
-pub fn subscriber(session: &Session, key: String, capacity: usize) -> Result<Inbox, BridgeError> {
+pub fn subscriber(
+    session: &Session,
+    key: String,
+    capacity: usize,
+) -> Result<Subscription, BridgeError> {
     session
         .declare_subscriber(key)
-        .with(zenoh::handlers::FifoChannel::new(capacity))
+        .with(FifoChannel::new(capacity))
         .wait()
         .map_err(|e| BridgeError::network("declare a subscriber", e))
 }
 
 /// Watch the liveliness tokens under `key`: a `Put` sample for each that is there now
 /// (history) or appears, a `Delete` for each that goes.
-pub fn liveliness(session: &Session, key: String) -> Result<Inbox, BridgeError> {
+pub fn liveliness(session: &Session, key: String) -> Result<Subscription, BridgeError> {
     session
         .liveliness()
         .declare_subscriber(key)
         .history(true)
-        .with(zenoh::handlers::FifoChannel::new(CONTROL_QUEUE))
+        .with(FifoChannel::new(CONTROL_QUEUE))
         .wait()
         .map_err(|e| BridgeError::network("watch liveliness", e))
 }
 
-/// Put `bytes` on `publisher` (waits while the network is congested).
-pub fn put(publisher: &Publisher<'_>, bytes: Vec<u8>) -> Result<(), BridgeError> {
-    publisher
-        .put(bytes)
-        .wait()
-        .map_err(|e| BridgeError::network("publish", e))
-}
-
-/// The samples waiting on `subscriber`, at most `limit` of them.
-pub fn take(subscriber: &Inbox, limit: usize) -> Result<Vec<Sample>, BridgeError> {
+/// The samples waiting on `subscription`, at most `limit` of them.
+pub fn take_samples(subscription: &Subscription, limit: usize) -> Result<Vec<Sample>, BridgeError> {
     let mut samples = Vec::new();
     while samples.len() < limit {
-        match subscriber.try_recv() {
+        match subscription.try_recv() {
             Ok(Some(sample)) => samples.push(sample),
             Ok(None) => break,
             Err(e) => return Err(BridgeError::network("receive", e)),
@@ -205,24 +242,195 @@ pub fn take(subscriber: &Inbox, limit: usize) -> Result<Vec<Sample>, BridgeError
     Ok(samples)
 }
 
-/// The next sample on `subscriber`: polled for up to `spin` (yielding the core: the
-/// sender may be waiting for it), then waited for until `block` has passed.
-pub fn wait(
-    subscriber: &Inbox,
-    spin: Duration,
-    block: Duration,
-) -> Result<Option<Sample>, BridgeError> {
-    let start = std::time::Instant::now();
-    while start.elapsed() < spin {
-        match subscriber.try_recv() {
-            Ok(Some(sample)) => return Ok(Some(sample)),
-            Ok(None) => std::thread::yield_now(),
-            Err(e) => return Err(BridgeError::network("receive", e)),
+/// Put `bytes` on `publisher` (waits while the network is congested), in pieces if it is
+/// larger than one message may be.
+pub fn put(publisher: &Publisher<'_>, bytes: Vec<u8>) -> Result<(), BridgeError> {
+    if bytes.len() <= pieces::MESSAGE_BYTES {
+        return put_whole(publisher, bytes);
+    }
+    for (piece, mark) in pieces::cut(&bytes) {
+        publisher
+            .put(piece.to_vec())
+            .attachment(mark.to_vec())
+            .wait()
+            .map_err(|e| BridgeError::network("publish", e))?;
+    }
+    Ok(())
+}
+
+/// Put `bytes` on `publisher` as one message, whatever its size (zenoh's universal
+/// transport fragments it; the low-latency one cannot).
+pub fn put_whole(publisher: &Publisher<'_>, bytes: Vec<u8>) -> Result<(), BridgeError> {
+    publisher
+        .put(bytes)
+        .wait()
+        .map_err(|e| BridgeError::network("publish", e))
+}
+
+/// Answer `query` with `bytes` on `key`, in pieces if it is larger than one message may be.
+pub fn reply(query: &Query, key: &str, bytes: Vec<u8>) -> Result<(), BridgeError> {
+    let fail = |e| BridgeError::network("answer a query", e);
+    if bytes.len() <= pieces::MESSAGE_BYTES {
+        return query.reply(key, bytes).wait().map_err(fail);
+    }
+    for (piece, mark) in pieces::cut(&bytes) {
+        query
+            .reply(key, piece.to_vec())
+            .attachment(mark.to_vec())
+            .wait()
+            .map_err(fail)?;
+    }
+    Ok(())
+}
+
+/// Ask `key` (with `payload`) and wait up to `timeout` for the answers: each a whole
+/// message (joined from its pieces), or the text of an error answer.
+pub fn ask(
+    session: &Session,
+    key: &str,
+    payload: Option<Vec<u8>>,
+    timeout: Duration,
+) -> Result<Vec<Result<Vec<u8>, String>>, BridgeError> {
+    let mut get = session
+        .get(key)
+        .consolidation(ConsolidationMode::None)
+        .timeout(timeout);
+    if let Some(payload) = payload {
+        get = get.payload(payload);
+    }
+    let replies = get
+        .with(FifoChannel::new(CONTROL_QUEUE))
+        .wait()
+        .map_err(|e| BridgeError::network("ask", e))?;
+    let mut joiner = Joiner::default();
+    let mut answers = Vec::new();
+    while let Ok(reply) = replies.recv() {
+        match reply.into_result() {
+            Ok(sample) => {
+                answers.extend(accept(&mut joiner, sample).map(|m| Ok(m.bytes().to_vec())))
+            }
+            Err(err) => answers.push(Err(format!("{err:?}"))),
         }
     }
-    subscriber
-        .recv_timeout(block)
-        .map_err(|e| BridgeError::network("receive", e))
+    Ok(answers)
+}
+
+/// A message from the network: read where it lies when zenoh holds it in one piece (a
+/// batch of episodes fits in one message, so it does), else copied once — joined from
+/// its pieces, or gathered from zenoh's.
+pub enum Message {
+    InPlace(Box<Sample>),
+    Copied { key: String, bytes: Vec<u8> },
+}
+
+impl Message {
+    fn of(sample: Sample) -> Self {
+        if sample.payload().slices().count() == 1 {
+            Self::InPlace(Box::new(sample))
+        } else {
+            Self::Copied {
+                key: sample.key_expr().as_str().to_owned(),
+                bytes: sample.payload().to_bytes().into_owned(),
+            }
+        }
+    }
+
+    /// The key it was published on.
+    pub fn key(&self) -> &str {
+        match self {
+            Self::InPlace(sample) => sample.key_expr().as_str(),
+            Self::Copied { key, .. } => key,
+        }
+    }
+
+    pub fn bytes(&self) -> &[u8] {
+        match self {
+            Self::InPlace(sample) => sample.payload().slices().next().unwrap_or_default(),
+            Self::Copied { bytes, .. } => bytes,
+        }
+    }
+}
+
+/// The message `sample` is, or completes; `None` while pieces are missing, or when it
+/// does not continue the message open on its key (logged: what [`Joiner`] dropped).
+fn accept(joiner: &mut Joiner, sample: Sample) -> Option<Message> {
+    let Some(mark) = sample.attachment() else {
+        return Some(Message::of(sample));
+    };
+    let key = sample.key_expr().as_str();
+    match joiner.add(key, &mark.to_bytes(), &sample.payload().to_bytes()) {
+        Ok(whole) => whole.map(|bytes| Message::Copied {
+            key: key.to_owned(),
+            bytes,
+        }),
+        Err(broken) => {
+            eprintln!("bridge: dropped {broken}");
+            None
+        }
+    }
+}
+
+/// A subscriber that hands on whole messages: a FIFO queue of stated capacity (of zenoh
+/// messages: pieces count one each), and the messages being joined from their pieces.
+pub struct Inbox {
+    subscription: Subscription,
+    joiner: Joiner,
+}
+
+impl Inbox {
+    /// Subscribe to `key`, with a queue of `capacity` that makes the network wait beyond.
+    pub fn declare(session: &Session, key: String, capacity: usize) -> Result<Self, BridgeError> {
+        Ok(Self {
+            subscription: subscriber(session, key, capacity)?,
+            joiner: Joiner::default(),
+        })
+    }
+
+    /// The messages waiting, at most `limit` of them.
+    pub fn take(&mut self, limit: usize) -> Result<Vec<Message>, BridgeError> {
+        let mut messages = Vec::new();
+        while messages.len() < limit {
+            match self.subscription.try_recv() {
+                Ok(Some(sample)) => messages.extend(accept(&mut self.joiner, sample)),
+                Ok(None) => break,
+                Err(e) => return Err(BridgeError::network("receive", e)),
+            }
+        }
+        Ok(messages)
+    }
+
+    /// The next message: polled for up to `spin` (yielding the core: the sender may be
+    /// waiting for it), then waited for until `block` has passed.
+    pub fn wait(
+        &mut self,
+        spin: Duration,
+        block: Duration,
+    ) -> Result<Option<Message>, BridgeError> {
+        let start = Instant::now();
+        while start.elapsed() < spin {
+            match self.subscription.try_recv() {
+                Ok(Some(sample)) => {
+                    if let Some(message) = accept(&mut self.joiner, sample) {
+                        return Ok(Some(message));
+                    }
+                }
+                Ok(None) => std::thread::yield_now(),
+                Err(e) => return Err(BridgeError::network("receive", e)),
+            }
+        }
+        while let Some(left) = block.checked_sub(start.elapsed()) {
+            match self.subscription.recv_timeout(left) {
+                Ok(Some(sample)) => {
+                    if let Some(message) = accept(&mut self.joiner, sample) {
+                        return Ok(Some(message));
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => return Err(BridgeError::network("receive", e)),
+            }
+        }
+        Ok(None)
+    }
 }
 
 #[cfg(test)]
@@ -242,5 +450,71 @@ mod tests {
         ] {
             assert!(bad.parse::<Endpoint>().is_err(), "{bad}");
         }
+    }
+
+    /// A router and a client on loopback with the bridge's transport.
+    fn pair() -> (Session, Session) {
+        let endpoint = Endpoint::free_on_loopback().unwrap();
+        let router = open(&Side::Listen(endpoint.clone()), None, Transport::LowLatency).unwrap();
+        let client = open(&Side::Connect(endpoint), None, Transport::LowLatency).unwrap();
+        (router, client)
+    }
+
+    fn bytes(len: usize, seed: u8) -> Vec<u8> {
+        (0..len).map(|i| (i % 251) as u8 ^ seed).collect()
+    }
+
+    /// Messages far larger than the low-latency transport carries (which closes a link
+    /// that gets one) cross in pieces, in order with the small ones around them.
+    #[test]
+    fn large_messages_cross_the_low_latency_transport_in_pieces() {
+        let (router, client) = pair();
+        let mut inbox = Inbox::declare(&router, "gprl-test/pieces".into(), 4).unwrap();
+        let outbox = publisher(&client, "gprl-test/pieces".into()).unwrap();
+        let sent = [
+            bytes(10, 1),
+            bytes(732_325, 2),
+            bytes(pieces::MESSAGE_BYTES, 3),
+            bytes(pieces::MESSAGE_BYTES + 1, 4),
+            bytes(5, 5),
+        ];
+        // A queue of 4 zenoh messages: the 23 pieces of the large one make the
+        // publisher wait for the reader, so it publishes from a thread of its own.
+        std::thread::scope(|scope| {
+            scope.spawn(|| {
+                for message in &sent {
+                    put(&outbox, message.clone()).unwrap();
+                }
+            });
+            for (i, expected) in sent.iter().enumerate() {
+                let got = inbox
+                    .wait(Duration::ZERO, Duration::from_secs(20))
+                    .unwrap()
+                    .unwrap_or_else(|| panic!("message {i} did not arrive"));
+                assert_eq!(got.key(), "gprl-test/pieces");
+                assert!(got.bytes() == &expected[..], "message {i} differs");
+            }
+        });
+        assert!(inbox.take(usize::MAX).unwrap().is_empty());
+    }
+
+    /// An answer larger than one message crosses in pieces too.
+    #[test]
+    fn large_answers_cross_in_pieces() {
+        let (router, client) = pair();
+        let answer = bytes(100_000, 7);
+        let queries = router
+            .declare_queryable("gprl-test/ask")
+            .with(FifoChannel::new(4))
+            .wait()
+            .unwrap();
+        std::thread::scope(|scope| {
+            scope.spawn(|| {
+                let query = queries.recv().unwrap();
+                reply(&query, "gprl-test/ask", answer.clone()).unwrap();
+            });
+            let answers = ask(&client, "gprl-test/ask", None, Duration::from_secs(10)).unwrap();
+            assert_eq!(answers, vec![Ok(answer.clone())]);
+        });
     }
 }

@@ -15,14 +15,14 @@ use std::time::{Duration, Instant};
 
 use gprl_wire::messages::SnapshotHeader;
 use gprl_wire::{run as wire_run, Channel, RunId, RunNode, ServiceNames};
-use zenoh::handlers::FifoChannel;
-use zenoh::query::ConsolidationMode;
 use zenoh::sample::SampleKind;
 use zenoh::Wait;
 
 use crate::codec::{self, EpisodeBatch, HostReport, WorkerCounts};
 use crate::keys::Keys;
-use crate::network::{self, Credentials, Endpoint, Side, CONTROL_QUEUE, SNAPSHOT_QUEUE};
+use crate::network::{
+    self, Credentials, Endpoint, Inbox, Side, Transport, CONTROL_QUEUE, SNAPSHOT_QUEUE,
+};
 use crate::BridgeError;
 
 /// How often the host's counts go to the learner host while they change.
@@ -67,9 +67,10 @@ impl RolloutBridge {
         let session = network::open(
             &Side::Connect(self.connect.clone()),
             self.credentials.as_ref(),
+            Transport::LowLatency,
         )?;
         let keys = Keys::new(self.run);
-        let snapshots_in = network::subscriber(&session, keys.snapshots(), SNAPSHOT_QUEUE)?;
+        let mut snapshots_in = Inbox::declare(&session, keys.snapshots(), SNAPSHOT_QUEUE)?;
         let episodes_out = network::publisher(&session, keys.episodes(self.host))?;
         let reports_out = network::publisher(&session, keys.reports(self.host))?;
         let _alive = session
@@ -98,26 +99,23 @@ impl RolloutBridge {
             let mut busy = false;
 
             // The newest snapshot, from the subscription or (until one came) by asking.
-            let mut newest: Vec<Vec<u8>> = network::take(&snapshots_in, SNAPSHOT_QUEUE)?
+            let mut newest: Vec<Vec<u8>> = snapshots_in
+                .take(SNAPSHOT_QUEUE)?
                 .iter()
-                .map(|s| s.payload().to_bytes().into_owned())
+                .map(|m| m.bytes().to_vec())
                 .collect();
             if version.is_none()
                 && last_query.is_none_or(|t| t.elapsed() > Duration::from_millis(200))
             {
                 last_query = Some(Instant::now());
-                if let Ok(replies) = session
-                    .get(keys.latest_snapshot())
-                    .consolidation(ConsolidationMode::None)
-                    .with(FifoChannel::new(CONTROL_QUEUE))
-                    .timeout(Duration::from_millis(500))
-                    .wait()
-                {
-                    while let Ok(reply) = replies.recv() {
-                        if let Ok(sample) = reply.result() {
-                            newest.push(sample.payload().to_bytes().into_owned());
-                        }
-                    }
+                // No answer, or an error one ("no snapshot yet"): asked again 200 ms later.
+                if let Ok(answers) = network::ask(
+                    &session,
+                    &keys.latest_snapshot(),
+                    None,
+                    Duration::from_millis(500),
+                ) {
+                    newest.extend(answers.into_iter().flatten());
                 }
             }
             for message in newest {
@@ -148,7 +146,7 @@ impl RolloutBridge {
                 last_connect = Instant::now();
             }
 
-            for sample in network::take(&learner_alive, CONTROL_QUEUE)? {
+            for sample in network::take_samples(&learner_alive, CONTROL_QUEUE)? {
                 learner_away = sample.kind() == SampleKind::Delete;
             }
 
