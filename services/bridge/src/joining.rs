@@ -52,7 +52,7 @@ impl Membership {
             match network::open(
                 &Side::Connect(endpoint.clone()),
                 credentials,
-                Transport::LowLatency,
+                Transport::Universal,
             ) {
                 Ok(session) => return Ok(Self { session }),
                 Err(_) if Instant::now() < deadline => {

@@ -387,10 +387,11 @@ impl LearnerBridge {
                     network::put(&control_out, codec::to_json(&end))?;
                     last_stop_sent = Some(Instant::now());
                 }
-                let settled = ledger.hosts.values().all(|h| {
-                    !h.status.alive
-                        || (h.status.closed
-                            && h.status.received + h.status.refused >= h.status.forwarded)
+                // A host that closed has forwarded its last episode; they come on a
+                // session of their own, so its report and its going may come first.
+                let settled = ledger.hosts.values().all(|h| match h.status.closed {
+                    true => h.status.received + h.status.refused >= h.status.forwarded,
+                    false => !h.status.alive,
                 });
                 if (settled && pending.is_empty()) || since.elapsed() > CLOSING_WAIT {
                     if !settled {

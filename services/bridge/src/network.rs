@@ -4,15 +4,21 @@
 //! - the learner host listens only on the endpoint the user gives (no multicast or gossip
 //!   scouting, so nobody is found or announced beyond it); a rollout host connects only to
 //!   the learner host's endpoint;
-//! - the sessions use zenoh's low-latency transport ([`Transport::LowLatency`]): a
-//!   publication is written to the TCP socket by the thread that publishes, so a sender
-//!   waits while the socket is full and nothing is ever dropped; messages larger than the
-//!   transport carries go in pieces ([`crate::pieces`]), which [`put`] cuts and an
-//!   [`Inbox`] joins;
-//! - every publication is declared with `CongestionControl::Block` and
-//!   `Reliability::Reliable`, which is what zenoh's queued transport needs not to drop
-//!   (the bench's bare pair uses that one); there zenoh closes a link whose queue stays
-//!   full for `wait_before_close`, raised from 5 s to [`BLOCK_BEFORE_CLOSE`];
+//! - a rollout host's episodes, the bulk of the traffic, go on a session of zenoh's
+//!   low-latency transport ([`Transport::LowLatency`]): each publication is written to
+//!   the TCP socket by the thread that publishes, so a sender waits while the socket is
+//!   full and nothing is dropped. That transport does not fragment, so a message larger
+//!   than it carries goes in pieces ([`crate::pieces`]), which [`put`] cuts and an
+//!   [`Inbox`] joins — for every message, on every session, so that one rule holds;
+//! - everything else (snapshots, reports, control, queries, liveliness) goes on a session
+//!   of zenoh's queued transport ([`Transport::Universal`]), where every publication uses
+//!   `CongestionControl::Block` and `Reliability::Reliable`: a full queue makes the sender
+//!   wait, it never drops; zenoh closes a link whose queue stays full for
+//!   `wait_before_close`, raised from 5 s to [`BLOCK_BEFORE_CLOSE`], so a peer stopped for
+//!   a few seconds (SIGSTOP) is waited for, not cut off, and a frozen one is cut off in
+//!   the end. The low-latency transport has no such limit (a blocked write waits for the
+//!   socket), which is why the learner host, which sends to every host, never uses it to
+//!   send;
 //! - every subscriber has a FIFO handler of stated capacity (the constants below), which
 //!   makes the network wait when full — zenoh's ring handler would drop;
 //! - with credentials, zenoh's user/password authentication: a peer that lacks them is
@@ -94,17 +100,20 @@ impl std::fmt::Display for Endpoint {
     }
 }
 
-/// Which of zenoh's transports a session asks for (both ends must, or they use the
-/// universal one).
+/// Which of zenoh's transports a session asks for. A connection uses the low-latency one
+/// only if both ends ask for it: the learner host's listening session does, and takes
+/// each connection as its client asks.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Transport {
-    /// The bridge's: each publication is written to the socket by the publishing thread.
-    /// The rollout host's bridge spent half its CPU handing batches to zenoh's I/O
-    /// thread and waking it (`docs/bridge.md`, "Numbers"). No fragmenting, no priorities.
+    /// Each publication is written to the socket by the publishing thread: no queue, no
+    /// I/O thread to hand it to and wake (which was half the CPU of a rollout host's
+    /// bridge, `docs/bridge.md`, "Numbers"). No fragmenting, no priorities, and a write
+    /// to a peer that reads nothing waits as long as the peer does.
     LowLatency,
     /// zenoh's default: publications are batched into a queue that an I/O thread writes,
-    /// large ones fragmented by zenoh. The bench's bare pair, a user of zenoh, uses it:
-    /// with one message per episode it is the faster of the two.
+    /// large ones fragmented by zenoh, a link whose queue stays full closed after
+    /// [`BLOCK_BEFORE_CLOSE`]. The bench's bare pair, a user of zenoh, uses it too: with
+    /// one message per episode it is the faster of the two.
     Universal,
 }
 

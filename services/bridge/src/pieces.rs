@@ -1,11 +1,12 @@
 //! Messages larger than one zenoh message may be, cut into pieces and put back together.
 //!
-//! The bridge's sessions use zenoh's low-latency transport: a publication is written to
-//! the TCP socket by the thread that publishes, with no queue and no I/O thread between
-//! (`docs/bridge.md`, "Numbers"). That transport does not fragment: a message must fit in
-//! the link's batch, which zenoh sizes from the TCP connection's MSS — at least ~32.7 KB
-//! whatever the MSS, 48 KiB on this machine's loopback — and a peer that receives a larger
-//! one closes the link. So every message is at most [`MESSAGE_BYTES`]; a larger one (a GP
+//! A rollout host's episodes go on a session of zenoh's low-latency transport: a
+//! publication is written to the TCP socket by the thread that publishes, with no queue
+//! and no I/O thread between (`docs/bridge.md`, "Numbers"). That transport does not
+//! fragment: a message must fit in the link's batch, which zenoh sizes from the TCP
+//! connection's MSS — at least ~32.7 KB whatever the MSS, 48 KiB on this machine's
+//! loopback — and a peer that receives a larger one closes the link. So every message, on
+//! every session (one rule for all), is at most [`MESSAGE_BYTES`]; a larger one (a GP
 //! snapshot is up to 732 KB, a long episode 32 KB or more) goes as pieces, each marked
 //! with its place and their count in its attachment, and the receiver joins them per key.
 //!

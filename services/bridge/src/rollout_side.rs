@@ -64,14 +64,17 @@ impl RolloutBridge {
         let reports_from_workers = report_channel.receiver()?;
         let snapshot_channel = Channel::open(node, names.snapshots()?)?;
 
-        let session = network::open(
-            &Side::Connect(self.connect.clone()),
-            self.credentials.as_ref(),
-            Transport::LowLatency,
-        )?;
+        // Two sessions with the learner host: the episodes, the bulk of the traffic, go on
+        // one of zenoh's low-latency transport; the rest on one of its queued transport,
+        // whose blocked sends give up after BLOCK_BEFORE_CLOSE (the learner host sends
+        // its snapshots to every host that way, so a frozen host cannot stall the others).
+        let connect = Side::Connect(self.connect.clone());
+        let session = network::open(&connect, self.credentials.as_ref(), Transport::Universal)?;
+        let episode_session =
+            network::open(&connect, self.credentials.as_ref(), Transport::LowLatency)?;
         let keys = Keys::new(self.run);
         let mut snapshots_in = Inbox::declare(&session, keys.snapshots(), SNAPSHOT_QUEUE)?;
-        let episodes_out = network::publisher(&session, keys.episodes(self.host))?;
+        let episodes_out = network::publisher(&episode_session, keys.episodes(self.host))?;
         let reports_out = network::publisher(&session, keys.reports(self.host))?;
         let _alive = session
             .liveliness()
@@ -219,6 +222,7 @@ impl RolloutBridge {
                     network::put(&reports_out, codec::to_json(&report(true)))?;
                     // Give the last messages time to leave before the session closes.
                     std::thread::sleep(Duration::from_millis(200));
+                    drop(episode_session);
                     drop(session);
                     eprintln!("bridge: forwarded {forwarded} episodes in {messages} messages");
                     return Ok(forwarded);
