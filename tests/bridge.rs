@@ -219,6 +219,50 @@ fn one_local_and_two_joined_workers_learn_mountain_car() {
 }
 
 #[test]
+fn two_runs_with_bridges_on_the_same_hosts_never_meet() {
+    // Two learner hosts and two rollout hosts on this machine at once; each rollout host
+    // joins only once both learner hosts listen, so the runs overlap.
+    let (ready_a, wait_a) = std::sync::mpsc::channel();
+    let (ready_b, wait_b) = std::sync::mpsc::channel();
+    let run =
+        |name: &str, ready: std::sync::mpsc::Sender<()>, wait: std::sync::mpsc::Receiver<()>| {
+            let scratch = Scratch::new(name);
+            let summary = run_across_hosts_after(
+                &scratch,
+                "mc-tabular-q",
+                &[
+                    "--workers",
+                    "1",
+                    "--remote-workers",
+                    "1",
+                    "--episodes",
+                    "300",
+                ],
+                move |_| {
+                    let _ = ready.send(());
+                    // The other run failed to start if its end hung up: it fails its thread.
+                    let _ = wait.recv_timeout(Duration::from_secs(60));
+                },
+                &[&["--workers", "1"]],
+            );
+            let id = std::fs::read_to_string(scratch.path("learner").join("run_id"));
+            (summary, id.expect("the learner host's run id"))
+        };
+    let (a, b) = std::thread::scope(|scope| {
+        let a = scope.spawn(|| run("bridge-two-runs-a", ready_a, wait_b));
+        let b = scope.spawn(|| run("bridge-two-runs-b", ready_b, wait_a));
+        (a.join().expect("run a"), b.join().expect("run b"))
+    });
+    // Each run counts its own host and nothing of the other's: an episode of the other
+    // run would be refused or counted twice, a host of it listed.
+    for (summary, _) in [&a, &b] {
+        assert_every_episode_crossed(summary, &[&[1]], true);
+        assert_eq!(count(summary, "episodes"), 300, "{summary}");
+    }
+    assert_ne!(a.1, b.1, "two runs, two ids");
+}
+
+#[test]
 fn deterministic_across_the_bridge_equals_inprocess_bit_for_bit() {
     let scratch = Scratch::new("bridge-determinism");
     let preset = scratch.preset(
