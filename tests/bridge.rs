@@ -192,23 +192,16 @@ fn assert_every_episode_crossed(summary: &Value, workers: &[&[u64]], local_worke
 #[test]
 fn one_local_and_two_joined_workers_learn_mountain_car() {
     let scratch = Scratch::new("bridge-learn");
+    // The learner host does not say how many workers join: an off-policy run keeps open
+    // slots for them (8 beside its own worker).
     let summary = run_across_hosts(
         &scratch,
         "mc-gp-q",
-        &[
-            "--workers",
-            "1",
-            "--remote-workers",
-            "2",
-            "--episodes",
-            "40",
-            "--seed",
-            "3",
-        ],
+        &["--workers", "1", "--episodes", "40", "--seed", "3"],
         &[&["--workers", "2"]],
     );
     assert_every_episode_crossed(&summary, &[&[1, 2]], true);
-    assert_eq!(count(&summary, "workers"), 3);
+    assert_eq!(count(&summary, "workers"), 1 + 8);
     // The untrained greedy policy never reaches the goal within the evaluation's 200
     // steps; after 40 episodes GP-Q does (docs/mountain-car.md: ~106 steps at 50).
     let steps = summary["eval_mean_steps"].as_f64().expect("an evaluation");
@@ -216,6 +209,41 @@ fn one_local_and_two_joined_workers_learn_mountain_car() {
         steps < 170.0,
         "not learned: eval mean steps {steps}\n{summary}"
     );
+}
+
+#[test]
+fn a_learner_host_that_waits_for_every_worker_must_say_how_many_join() {
+    let scratch = Scratch::new("bridge-open-slots");
+    for (preset, flags, reason) in [
+        ("pole-gp-reinforce", &[][..], "an on-policy run"),
+        ("mc-gp-q", &["--deterministic"][..], "a --deterministic run"),
+    ] {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let output = Command::new(GPRL)
+            .args([
+                "run",
+                preset,
+                "--listen",
+                &endpoint,
+                "--workers",
+                "1",
+                "--out",
+            ])
+            .arg(scratch.path(preset))
+            .args(flags)
+            .output()
+            .expect("run gprl");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(2), "{preset}: {stderr}");
+        assert!(
+            stderr.contains(reason) && stderr.contains("--remote-workers M"),
+            "{preset}: {stderr}"
+        );
+        assert!(
+            !scratch.path(preset).exists(),
+            "{preset}: refused before it wrote"
+        );
+    }
 }
 
 #[test]

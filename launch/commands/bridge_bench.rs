@@ -312,6 +312,7 @@ impl Hosts {
         let remote = RemoteHosts {
             listen: endpoint.to_string(),
             local_workers: 0,
+            open_slots: false,
             auth: None,
         };
         learner_bridge.spawn(

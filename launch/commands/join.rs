@@ -1,5 +1,5 @@
 //! Across hosts: `gprl join tcp/HOST:PORT --workers N` runs workers for a learner host's
-//! run, and `gprl run PRESET --listen tcp/ADDR:PORT --remote-workers M` is that learner
+//! run, and `gprl run PRESET --listen tcp/ADDR:PORT [--remote-workers M]` is that learner
 //! host (these are the flags). Both need a gprl built with `--features bridge`
 //! (`docs/bridge.md`).
 
@@ -18,7 +18,8 @@ pub struct ListenArgs {
     /// tcp/0.0.0.0:7447; `--workers` are then this host's own workers.
     #[arg(long, value_name = "tcp/ADDR:PORT")]
     pub listen: Option<String>,
-    /// With --listen: how many of the run's workers joined hosts run.
+    /// With --listen: how many of the run's workers joined hosts run (default: 8 slots,
+    /// taken as hosts come, in a run that learns off-policy and not --deterministic).
     #[arg(long, value_name = "M", requires = "listen")]
     pub remote_workers: Option<u32>,
     /// With --listen: a file whose first line is `user:password`; only hosts that give
@@ -27,9 +28,17 @@ pub struct ListenArgs {
     pub auth: Option<PathBuf>,
 }
 
+/// The joined hosts' worker slots of a run whose learner host does not say how many
+/// (`--remote-workers`): an off-policy learner learns from whichever workers publish, so
+/// a slot no host takes costs only its room in the run's services. A run whose learner
+/// waits for every worker — an on-policy batch shared among them, a deterministic
+/// schedule — must be told the number instead.
+pub const OPEN_REMOTE_WORKERS: u32 = 8;
+
 impl ListenArgs {
     /// The run's joined hosts, and its total worker count (`--workers` local ones plus
-    /// the joined); `None` without `--listen`.
+    /// the joined); `None` without `--listen`. Check the run's configuration with
+    /// [`RemoteHosts::check_open_slots`] once it is resolved.
     pub fn remote_hosts(&self, local_workers: Option<u32>) -> Result<Option<(RemoteHosts, u32)>> {
         let Some(listen) = &self.listen else {
             return Ok(None);
@@ -40,8 +49,9 @@ impl ListenArgs {
             ));
         }
         let remote = match self.remote_workers {
-            Some(m) if m > 0 => m,
-            _ => return Err(bad_input("--listen needs --remote-workers M (at least 1)")),
+            Some(0) => return Err(bad_input("--remote-workers: at least 1")),
+            Some(m) => m,
+            None => OPEN_REMOTE_WORKERS,
         };
         let local = local_workers.unwrap_or(0);
         let total = local
@@ -51,6 +61,7 @@ impl ListenArgs {
             RemoteHosts {
                 listen: listen.clone(),
                 local_workers: local,
+                open_slots: self.remote_workers.is_none(),
                 auth: self.auth.clone(),
             },
             total,

@@ -142,6 +142,9 @@ pub fn run(mut args: RunArgs) -> Result<()> {
         }
         _ => unreachable!("clap requires exactly one of PRESET and --resume"),
     };
+    if let Some((hosts, _)) = &remote {
+        hosts.check_open_slots(&config)?;
+    }
     check_fit(&config)?;
     if resume.is_none() {
         prepare_output_dir(&out, args.overwrite)?;

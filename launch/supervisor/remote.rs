@@ -9,6 +9,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 
 use crate::config::RunConfig;
+use crate::exit::bad_input;
 
 /// The file the bridge writes its per-host counts into (`gprl_bridge::status`).
 const STATUS_FILE: &str = "bridge.json";
@@ -23,11 +24,32 @@ pub struct RemoteHosts {
     pub listen: String,
     /// Workers 0..local run on this host; the rest of the run's workers on joined hosts.
     pub local_workers: u32,
+    /// The joined hosts' slots are the default number, not one the user gave.
+    pub open_slots: bool,
     /// The `user:password` file of the run's hosts, if the bridge authenticates.
     pub auth: Option<PathBuf>,
 }
 
 impl RemoteHosts {
+    /// Refuse open slots to a run whose learner waits for every worker: it would wait for
+    /// the slots no host takes.
+    pub fn check_open_slots(&self, config: &RunConfig) -> Result<()> {
+        if !self.open_slots {
+            return Ok(());
+        }
+        let waits_for = if config.run.deterministic {
+            "a --deterministic run's schedule binds episodes to every worker"
+        } else if config.algorithm.batching().on_policy {
+            "an on-policy run shares each batch among all its workers"
+        } else {
+            return Ok(());
+        };
+        Err(bad_input(format!(
+            "--listen: {waits_for}, so the learner host must know how many join: give \
+             --remote-workers M"
+        )))
+    }
+
     /// The arguments of `gprl bridge learner` after the service arguments.
     pub fn bridge_args(&self, config: &RunConfig, out: &Path) -> Vec<String> {
         let remote: Vec<String> = (self.local_workers..config.run.workers)
