@@ -8,9 +8,9 @@
 //! - [`ledger`] and [`receipts`]: what a learner-host bridge must not forget when it dies
 //!   (the slots it gave out, every host's counts), read back by its replacement;
 //! - [`pieces`]: messages larger than one zenoh message may be, cut and joined;
-//! - with the `zenoh` feature: `network` (the session: only the given address, zenoh's
-//!   low-latency transport, senders that wait and never drop, queues of stated capacity,
-//!   user/password authentication),
+//! - with the `zenoh` feature: `network` (the sessions: only the given address, episodes
+//!   on zenoh's low-latency transport and the rest on its queued one, senders that wait
+//!   and never drop, queues of stated capacity, user/password authentication),
 //!   `learner_side` and `rollout_side` (the two bridges' loops), `joining` (what a
 //!   joining host's launcher asks and watches) and `bare` (zenoh alone, the yardstick of
 //!   `gprl bench bridge`).
