@@ -389,9 +389,12 @@ impl LearnerBridge {
                 }
                 // A host that closed has forwarded its last episode; they come on a
                 // session of their own, so its report and its going may come first.
-                let settled = ledger.hosts.values().all(|h| match h.status.closed {
-                    true => h.status.received + h.status.refused >= h.status.forwarded,
-                    false => !h.status.alive,
+                let settled = ledger.hosts.values().all(|h| {
+                    if h.status.closed {
+                        h.status.received + h.status.refused >= h.status.forwarded
+                    } else {
+                        !h.status.alive
+                    }
                 });
                 if (settled && pending.is_empty()) || since.elapsed() > CLOSING_WAIT {
                     if !settled {
