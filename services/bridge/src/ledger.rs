@@ -104,7 +104,8 @@ impl Ledger {
             .collect();
         if workers == 0 || workers as usize > free.len() {
             return Err(format!(
-                "{workers} worker(s) asked, {} of the run's {} joined-host workers free",
+                "{workers} worker(s) asked, {} of the run's {} joined-host workers free \
+                 (the learner host's --remote-workers)",
                 free.len(),
                 self.slots.len()
             ));
