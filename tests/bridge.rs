@@ -287,6 +287,8 @@ fn two_runs_with_bridges_on_the_same_hosts_never_meet() {
         assert_every_episode_crossed(summary, &[&[1]], true);
         assert_eq!(count(summary, "episodes"), 300, "{summary}");
     }
+    // Same preset, same seed: ids drawn from the configuration would be one id, and so
+    // every key of the two runs.
     assert_ne!(a.1, b.1, "two runs, two ids");
 }
 

@@ -59,7 +59,7 @@ pub fn join(args: &JoinArgs) -> Result<()> {
     let mut watch: Option<RunWatch> = None;
     let mut out = args.out.clone();
     loop {
-        let welcome = match ask_for_a_place(&membership, &learner, args, patience, watch.as_ref())?
+        let welcome = match ask_for_a_place(&membership, &learner, args, patience, watch.as_mut())?
         {
             Answer::Place(welcome) => welcome,
             Answer::RunEnded(end) => return say_end(end, None),
@@ -136,7 +136,7 @@ fn ask_for_a_place(
     learner: &Endpoint,
     args: &JoinArgs,
     patience: Duration,
-    watch: Option<&RunWatch>,
+    watch: Option<&mut RunWatch>,
 ) -> Result<Answer> {
     let Some(watch) = watch else {
         return match membership.join(learner, args.workers, patience) {
@@ -235,7 +235,7 @@ struct Host {
     config_path: PathBuf,
 }
 
-fn supervise(config: &config::RunConfig, host: &Host, watch: &RunWatch) -> Result<Outcome> {
+fn supervise(config: &config::RunConfig, host: &Host, watch: &mut RunWatch) -> Result<Outcome> {
     let node = wire_run::node(host.local, "launcher")?;
     let services = RunServices::create(&node, &ServiceNames::new(host.local), limits_of(config)?)
         .context("create this host's services")?;

@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use gprl_wire::RunId;
 use zenoh::{Session, Wait};
 
-use crate::network::{self, put_whole as put, Endpoint, Side, Subscription, Transport};
+use crate::network::{self, put_whole, Endpoint, Side, Subscription, Transport};
 use crate::network::{CONTROL_QUEUE, EPISODE_QUEUE};
 use crate::BridgeError;
 
@@ -42,12 +42,12 @@ impl BarePair {
         let key = "gprl-bench/bare/throughput";
         let inbox = network::subscriber(&self.router, key.into(), EPISODE_QUEUE)?;
         let outbox = network::publisher(&self.client, key.into())?;
-        warm_up(|| put(&outbox, message(0, bytes)), &inbox)?;
+        warm_up(|| put_whole(&outbox, message(0, bytes)), &inbox)?;
         let start = Instant::now();
         std::thread::scope(|scope| {
             let sender = scope.spawn(|| -> Result<(), BridgeError> {
                 for i in 0..count {
-                    put(&outbox, message(i as u64, bytes))?;
+                    put_whole(&outbox, message(i as u64, bytes))?;
                 }
                 Ok(())
             });
@@ -67,11 +67,11 @@ impl BarePair {
         let key = "gprl-bench/bare/one-way";
         let inbox = network::subscriber(&self.router, key.into(), EPISODE_QUEUE)?;
         let outbox = network::publisher(&self.client, key.into())?;
-        warm_up(|| put(&outbox, message(0, bytes)), &inbox)?;
+        warm_up(|| put_whole(&outbox, message(0, bytes)), &inbox)?;
         (0..count)
             .map(|i| {
                 let start = Instant::now();
-                put(&outbox, message(i as u64, bytes))?;
+                put_whole(&outbox, message(i as u64, bytes))?;
                 receive(&inbox)?;
                 Ok(start.elapsed())
             })
@@ -93,18 +93,18 @@ impl BarePair {
                     let sample = receive(&pings)?;
                     let payload = sample.payload().to_bytes().into_owned();
                     let last = payload.first() == Some(&LAST);
-                    put(&echoes, payload)?;
+                    put_whole(&echoes, payload)?;
                     if last {
                         return Ok(());
                     }
                 }
             });
             let measured = (|| {
-                warm_up(|| put(&outbox, message(0, bytes)), &pongs)?;
+                warm_up(|| put_whole(&outbox, message(0, bytes)), &pongs)?;
                 (0..count)
                     .map(|i| {
                         let start = Instant::now();
-                        put(&outbox, message(i as u64, bytes))?;
+                        put_whole(&outbox, message(i as u64, bytes))?;
                         receive(&pongs)?;
                         Ok(start.elapsed())
                     })
@@ -113,7 +113,7 @@ impl BarePair {
             // Whatever happened, release the echo thread.
             let mut last = message(0, bytes.max(1));
             last[0] = LAST;
-            put(&outbox, last)?;
+            put_whole(&outbox, last)?;
             echo.join()
                 .map_err(|_| BridgeError::network("echo", "the echo thread panicked"))??;
             measured
@@ -163,9 +163,12 @@ impl AcrossProcesses {
     /// trip, one small message, is in it, as the bridge's figure holds the hand-off to
     /// the bench's worker thread).
     pub fn throughput(&self, bytes: usize, count: usize) -> Result<Duration, BridgeError> {
-        warm_up(|| put(&self.orders, order(1, bytes as u64)), &self.inbox)?;
+        warm_up(
+            || put_whole(&self.orders, order(1, bytes as u64)),
+            &self.inbox,
+        )?;
         let start = Instant::now();
-        put(&self.orders, order(count as u64, bytes as u64))?;
+        put_whole(&self.orders, order(count as u64, bytes as u64))?;
         for _ in 0..count {
             receive(&self.inbox)?;
         }
@@ -174,7 +177,7 @@ impl AcrossProcesses {
 
     /// Tell the far end to exit (it also does once this router is gone).
     pub fn close(&self) -> Result<(), BridgeError> {
-        put(&self.orders, order(0, 0))
+        put_whole(&self.orders, order(0, 0))
     }
 }
 
@@ -209,7 +212,7 @@ pub fn serve_orders(endpoint: &Endpoint, run: RunId) -> Result<(), BridgeError> 
             return Ok(());
         }
         for i in 0..count {
-            put(&outbox, message(i, size as usize))?;
+            put_whole(&outbox, message(i, size as usize))?;
         }
     }
 }

@@ -2,7 +2,6 @@
 //! in its run, then watch for the run's end (the learner host's stop order, or the
 //! learner host going away).
 
-use std::cell::{Cell, RefCell};
 use std::time::{Duration, Instant};
 
 use gprl_wire::RunId;
@@ -100,26 +99,26 @@ impl Membership {
         let control = Inbox::declare(&self.session, keys.control(), CONTROL_QUEUE)?;
         let learner = network::liveliness(&self.session, keys.learner_alive())?;
         Ok(RunWatch {
-            control: RefCell::new(control),
+            control,
             learner,
-            away_since: Cell::new(None),
+            away_since: None,
         })
     }
 }
 
 /// The run's end, as a joined host's launcher sees it.
 pub struct RunWatch {
-    control: RefCell<Inbox>,
+    control: Inbox,
     learner: Subscription,
     /// Since when the learner host's bridge has been away (its liveliness token went and
     /// has not come back).
-    away_since: Cell<Option<Instant>>,
+    away_since: Option<Instant>,
 }
 
 impl RunWatch {
     /// Whether the run ended (looks, does not wait).
-    pub fn ended(&self) -> Result<Option<RunEnd>, BridgeError> {
-        for message in self.control.borrow_mut().take(CONTROL_QUEUE)? {
+    pub fn ended(&mut self) -> Result<Option<RunEnd>, BridgeError> {
+        for message in self.control.take(CONTROL_QUEUE)? {
             match codec::from_json("control", message.bytes()) {
                 Ok(Control::Stop) => return Ok(Some(RunEnd::Stopped)),
                 Ok(Control::Failed(reason)) => return Ok(Some(RunEnd::Failed(reason))),
@@ -133,22 +132,22 @@ impl RunWatch {
     }
 
     /// Whether the learner host's bridge is away now (it may yet come back).
-    pub fn learner_gone(&self) -> Result<bool, BridgeError> {
+    pub fn learner_gone(&mut self) -> Result<bool, BridgeError> {
         Ok(self.learner_away()?.is_some())
     }
 
     /// Since when the learner host's bridge has been away, after what its liveliness
     /// token did since the last look.
-    fn learner_away(&self) -> Result<Option<Instant>, BridgeError> {
+    fn learner_away(&mut self) -> Result<Option<Instant>, BridgeError> {
         for sample in network::take_samples(&self.learner, CONTROL_QUEUE)? {
             match sample.kind() {
                 SampleKind::Delete => {
-                    if self.away_since.get().is_none() {
+                    if self.away_since.is_none() {
                         eprintln!(
                             "the learner host's bridge went away; waiting up to {} s for it",
                             LEARNER_RETURN.as_secs()
                         );
-                        self.away_since.set(Some(Instant::now()));
+                        self.away_since = Some(Instant::now());
                     }
                 }
                 SampleKind::Put => {
@@ -158,6 +157,6 @@ impl RunWatch {
                 }
             }
         }
-        Ok(self.away_since.get())
+        Ok(self.away_since)
     }
 }

@@ -251,20 +251,28 @@ pub fn take_samples(subscription: &Subscription, limit: usize) -> Result<Vec<Sam
     Ok(samples)
 }
 
+/// Send `bytes` with `send(payload, mark)`: whole and unmarked if it fits in one message,
+/// else as marked pieces, in order.
+fn in_pieces(
+    bytes: Vec<u8>,
+    mut send: impl FnMut(Vec<u8>, Option<Vec<u8>>) -> zenoh::Result<()>,
+) -> zenoh::Result<()> {
+    if bytes.len() <= pieces::MESSAGE_BYTES {
+        return send(bytes, None);
+    }
+    for (piece, mark) in pieces::cut(&bytes) {
+        send(piece.to_vec(), Some(mark.to_vec()))?;
+    }
+    Ok(())
+}
+
 /// Put `bytes` on `publisher` (waits while the network is congested), in pieces if it is
 /// larger than one message may be.
 pub fn put(publisher: &Publisher<'_>, bytes: Vec<u8>) -> Result<(), BridgeError> {
-    if bytes.len() <= pieces::MESSAGE_BYTES {
-        return put_whole(publisher, bytes);
-    }
-    for (piece, mark) in pieces::cut(&bytes) {
-        publisher
-            .put(piece.to_vec())
-            .attachment(mark.to_vec())
-            .wait()
-            .map_err(|e| BridgeError::network("publish", e))?;
-    }
-    Ok(())
+    in_pieces(bytes, |payload, mark| {
+        publisher.put(payload).attachment(mark).wait()
+    })
+    .map_err(|e| BridgeError::network("publish", e))
 }
 
 /// Put `bytes` on `publisher` as one message, whatever its size (zenoh's universal
@@ -278,18 +286,10 @@ pub fn put_whole(publisher: &Publisher<'_>, bytes: Vec<u8>) -> Result<(), Bridge
 
 /// Answer `query` with `bytes` on `key`, in pieces if it is larger than one message may be.
 pub fn reply(query: &Query, key: &str, bytes: Vec<u8>) -> Result<(), BridgeError> {
-    let fail = |e| BridgeError::network("answer a query", e);
-    if bytes.len() <= pieces::MESSAGE_BYTES {
-        return query.reply(key, bytes).wait().map_err(fail);
-    }
-    for (piece, mark) in pieces::cut(&bytes) {
-        query
-            .reply(key, piece.to_vec())
-            .attachment(mark.to_vec())
-            .wait()
-            .map_err(fail)?;
-    }
-    Ok(())
+    in_pieces(bytes, |payload, mark| {
+        query.reply(key, payload).attachment(mark).wait()
+    })
+    .map_err(|e| BridgeError::network("answer a query", e))
 }
 
 /// Ask `key` (with `payload`) and wait up to `timeout` for the answers: each a whole
@@ -315,9 +315,7 @@ pub fn ask(
     let mut answers = Vec::new();
     while let Ok(reply) = replies.recv() {
         match reply.into_result() {
-            Ok(sample) => {
-                answers.extend(accept(&mut joiner, sample).map(|m| Ok(m.bytes().to_vec())))
-            }
+            Ok(sample) => answers.extend(accept(&mut joiner, sample).map(|m| Ok(m.into_bytes()))),
             Err(err) => answers.push(Err(format!("{err:?}"))),
         }
     }
@@ -355,6 +353,14 @@ impl Message {
     pub fn bytes(&self) -> &[u8] {
         match self {
             Self::InPlace(sample) => sample.payload().slices().next().unwrap_or_default(),
+            Self::Copied { bytes, .. } => bytes,
+        }
+    }
+
+    /// Its bytes to keep: those joined from pieces handed over, zenoh's copied.
+    pub fn into_bytes(self) -> Vec<u8> {
+        match self {
+            Self::InPlace(sample) => sample.payload().to_bytes().into_owned(),
             Self::Copied { bytes, .. } => bytes,
         }
     }
@@ -416,16 +422,14 @@ impl Inbox {
         block: Duration,
     ) -> Result<Option<Message>, BridgeError> {
         let start = Instant::now();
-        while start.elapsed() < spin {
-            match self.subscription.try_recv() {
-                Ok(Some(sample)) => {
-                    if let Some(message) = accept(&mut self.joiner, sample) {
-                        return Ok(Some(message));
-                    }
-                }
-                Ok(None) => std::thread::yield_now(),
-                Err(e) => return Err(BridgeError::network("receive", e)),
+        loop {
+            if let Some(message) = self.take(1)?.pop() {
+                return Ok(Some(message));
             }
+            if start.elapsed() >= spin {
+                break;
+            }
+            std::thread::yield_now();
         }
         while let Some(left) = block.checked_sub(start.elapsed()) {
             match self.subscription.recv_timeout(left) {

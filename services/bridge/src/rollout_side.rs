@@ -21,7 +21,7 @@ use zenoh::Wait;
 use crate::codec::{self, EpisodeBatch, HostReport, WorkerCounts};
 use crate::keys::Keys;
 use crate::network::{
-    self, Credentials, Endpoint, Inbox, Side, Transport, CONTROL_QUEUE, SNAPSHOT_QUEUE,
+    self, Credentials, Endpoint, Inbox, Message, Side, Transport, CONTROL_QUEUE, SNAPSHOT_QUEUE,
 };
 use crate::BridgeError;
 
@@ -104,8 +104,8 @@ impl RolloutBridge {
             // The newest snapshot, from the subscription or (until one came) by asking.
             let mut newest: Vec<Vec<u8>> = snapshots_in
                 .take(SNAPSHOT_QUEUE)?
-                .iter()
-                .map(|m| m.bytes().to_vec())
+                .into_iter()
+                .map(Message::into_bytes)
                 .collect();
             if version.is_none()
                 && last_query.is_none_or(|t| t.elapsed() > Duration::from_millis(200))
